@@ -1,0 +1,86 @@
+"""crbridge: controllability and resiliency (C&R) screening of steady-state flowsheets.
+
+The public API is listed in ``__all__``. Names are resolved lazily (PEP 562) so that
+``import crbridge`` stays cheap and never imports fmpy, matplotlib, dask or scipy.optimize;
+each name lives in the module named in ``_PUBLIC`` below.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING, Any
+
+try:
+    __version__ = version("crbridge")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    __version__ = "0+unknown"
+
+#: public name -> module that defines it
+_PUBLIC: dict[str, str] = {
+    # errors
+    "CrbridgeError": "crbridge.errors",
+    # linear models (METHODS.md section 3)
+    "TransferMatrix": "crbridge.lti",
+    # analysis (METHODS.md sections 7, 8)
+    "rga": "crbridge.analysis.rga",
+    "drga": "crbridge.analysis.rga",
+    "rga_number": "crbridge.analysis.rga",
+    "condition_number": "crbridge.analysis.rga",
+    "disturbance_cost": "crbridge.analysis.disturbance",
+    "dc_map": "crbridge.analysis.disturbance",
+    "uncontrolled_offset": "crbridge.analysis.disturbance",
+    "niederlinski": "crbridge.analysis.pairing",
+    "recommend_pairing": "crbridge.analysis.pairing",
+    "imc_pi": "crbridge.analysis.tuning",
+    "simc_pi": "crbridge.analysis.tuning",
+    # adapters and plug-ins (METHODS.md section 1)
+    "Adapter": "crbridge.adapter",
+    "Session": "crbridge.adapter",
+    "Variable": "crbridge.adapter",
+    "Causality": "crbridge.adapter",
+    "Capabilities": "crbridge.adapter",
+    "SolveInfo": "crbridge.adapter",
+    "ReopenSpec": "crbridge.adapter",
+    "Jacobian": "crbridge.adapter",
+    "list_adapters": "crbridge.plugins",
+    "get_adapter": "crbridge.plugins",
+    "open_model": "crbridge.plugins",
+    "refresh_adapters": "crbridge.plugins",
+    # holdups (METHODS.md section 5)
+    "ColumnHoldup": "crbridge.holdups",
+    "ExchangerHoldup": "crbridge.holdups",
+    "VesselHoldup": "crbridge.holdups",
+    # studies (METHODS.md sections 2, 4)
+    "Study": "crbridge.study",
+    "StudyResult": "crbridge.results",
+    "run_study": "crbridge.perturb",
+    # dynamics and topology (METHODS.md sections 5, 6)
+    "Flowsheet": "crbridge.flowsheet",
+    # optimisation (issue 8)
+    "Evaluator": "crbridge.evaluator",
+    "sweep": "crbridge.evaluator",
+}
+
+__all__ = ["__version__", *sorted(_PUBLIC)]
+
+
+def __getattr__(name: str) -> Any:
+    try:
+        module = _PUBLIC[name]
+    except KeyError:
+        msg = f"module 'crbridge' has no attribute {name!r}"
+        raise AttributeError(msg) from None
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))
+
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from crbridge.adapter import Adapter as Adapter
+    from crbridge.errors import CrbridgeError as CrbridgeError
+    from crbridge.lti import TransferMatrix as TransferMatrix

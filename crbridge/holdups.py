@@ -1,0 +1,126 @@
+"""Holdup data types: what an adapter reports so that heuristics can estimate dynamics.
+
+Adapters return these from :meth:`crbridge.adapter.Session.holdups` (keyed by part name); the
+heuristics of :mod:`crbridge.heuristics` (METHODS.md section 5) turn them into time constants and
+dead times. Units are SI-ish with time in minutes, as in METHODS.md section 5: volumes in m3,
+volumetric flows in m3/min, lengths in m. Any field may be ``None`` when the simulator does not
+know it; the heuristics then use the documented defaults and say so.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+__all__ = ["ColumnHoldup", "ExchangerHoldup", "Holdup", "VesselHoldup"]
+
+
+class _HoldupBase(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ColumnHoldup(_HoldupBase):
+    """Holdup data of a distillation column (METHODS.md section 5, "Distillation column").
+
+    Attributes
+    ----------
+    tray_holdup_m3
+        Liquid holdup on each tray, m3, ordered from the **bottom** tray (1) to the top tray (N).
+    tray_liquid_flow_m3_per_min
+        Liquid flow leaving each tray, m3/min, same order.
+    diameter_m
+        Column diameter D_c, m.
+    weir_length_m
+        Weir length l_w, m (default 0.65 D_c).
+    weir_height_m
+        Weir height h_w, m (default 2 in = 0.0508 m).
+    n_trays
+        Number of trays N (defaults to the length of the tray lists).
+    feed_tray
+        Feed tray, counted from the bottom (1..N).
+    condenser_holdup_m3, reboiler_holdup_m3
+        Liquid holdups of condenser drum and reboiler sump, m3.
+    condenser_flow_m3_per_min, reboiler_flow_m3_per_min
+        Liquid throughput of condenser (L + D) and reboiler (bottoms + boilup as liquid), m3/min.
+    """
+
+    kind: Literal["column"] = "column"
+    tray_holdup_m3: list[float] | None = None
+    tray_liquid_flow_m3_per_min: list[float] | None = None
+    diameter_m: float | None = Field(default=None, gt=0)
+    weir_length_m: float | None = Field(default=None, gt=0)
+    weir_height_m: float | None = Field(default=None, ge=0)
+    n_trays: int | None = Field(default=None, ge=1)
+    feed_tray: int | None = Field(default=None, ge=1)
+    condenser_holdup_m3: float | None = Field(default=None, ge=0)
+    reboiler_holdup_m3: float | None = Field(default=None, ge=0)
+    condenser_flow_m3_per_min: float | None = Field(default=None, gt=0)
+    reboiler_flow_m3_per_min: float | None = Field(default=None, gt=0)
+
+    @field_validator("tray_holdup_m3", "tray_liquid_flow_m3_per_min")
+    @classmethod
+    def _finite_positive(cls, v: list[float] | None) -> list[float] | None:
+        if v is not None:
+            arr = np.asarray(v, dtype=float)
+            if arr.ndim != 1 or not np.all(np.isfinite(arr)) or np.any(arr <= 0):
+                msg = f"expected a list of finite positive numbers, got {v!r}"
+                raise ValueError(msg)
+        return v
+
+
+class ExchangerHoldup(_HoldupBase):
+    """Holdup data of a heat exchanger outside a column (METHODS.md section 5, "Heat exchanger").
+
+    Give the side volumes directly, or the geometry to derive them.
+
+    Attributes
+    ----------
+    tube_volume_m3, shell_volume_m3
+        Tube-side and shell-side volumes V_T, V_S, m3.
+    tube_flow_m3_per_min, shell_flow_m3_per_min
+        Volumetric flows q_T, q_S at steady state, m3/min.
+    area_m2
+        Heat-transfer area, m2 (geometry route).
+    tube_inner_diameter_m, tube_outer_diameter_m
+        Tube diameters, m.
+    n_tubes
+        Number of tubes.
+    shell_diameter_m
+        Shell inside diameter, m.
+    """
+
+    kind: Literal["exchanger"] = "exchanger"
+    tube_volume_m3: float | None = Field(default=None, gt=0)
+    shell_volume_m3: float | None = Field(default=None, gt=0)
+    tube_flow_m3_per_min: float | None = Field(default=None, gt=0)
+    shell_flow_m3_per_min: float | None = Field(default=None, gt=0)
+    area_m2: float | None = Field(default=None, gt=0)
+    tube_inner_diameter_m: float | None = Field(default=None, gt=0)
+    tube_outer_diameter_m: float | None = Field(default=None, gt=0)
+    n_tubes: int | None = Field(default=None, ge=1)
+    shell_diameter_m: float | None = Field(default=None, gt=0)
+
+
+class VesselHoldup(_HoldupBase):
+    """Holdup data of a vessel or pipe (METHODS.md section 5, "Vessels and pipes").
+
+    Attributes
+    ----------
+    volume_m3
+        Liquid (or gas) volume V, m3.
+    flow_m3_per_min
+        Volumetric throughput q, m3/min.
+    mixing
+        ``"mixed"`` (first-order lag tau = V/q) or ``"plug"`` (dead time theta = V/q).
+    """
+
+    kind: Literal["vessel"] = "vessel"
+    volume_m3: float = Field(gt=0)
+    flow_m3_per_min: float = Field(gt=0)
+    mixing: Literal["mixed", "plug"] = "mixed"
+
+
+#: Any holdup record.
+Holdup = ColumnHoldup | ExchangerHoldup | VesselHoldup
