@@ -30,6 +30,7 @@ __all__ = [
     "InputBoundsError",
     "ModelError",
     "NonSquareError",
+    "NonlinearityWarning",
     "PluginError",
     "SimulatorCrashedError",
     "SimulatorTimeoutError",
@@ -157,3 +158,9 @@ class StudyStateError(CrbridgeError, RuntimeError):
 
 class FlowsheetError(ValidationError):
     """A flowsheet's topology is invalid or its interconnection is singular."""
+
+
+# --- warnings -----------------------------------------------------------------------------------
+class NonlinearityWarning(UserWarning):
+    """No finite-difference step met both the direction-insensitivity rule and the precision floor
+    (METHODS.md section 4): the reported gain of that input depends on the step; see the diagnostics."""

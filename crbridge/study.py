@@ -1,0 +1,435 @@
+"""Study definition: which variables to perturb and read, how to scale them, how to step.
+
+A :class:`Study` is a validated configuration object (pydantic v2, unknown keys refused). It names
+the model (reference + adapter + adapter options), the manipulated variables (MVs), disturbances
+(DVs) and controlled outputs (CVs), each with its nominal value (read from the model when not given)
+and allowed change (the input scaling of METHODS.md section 2), optional component parts
+(METHODS.md section 5, "Component-part model") and the options of the perturbation engine
+(METHODS.md section 4).
+
+Build one from Python, a dict (:meth:`Study.from_dict`) or a TOML file (:meth:`Study.from_toml`);
+every validation problem becomes a :class:`crbridge.errors.ValidationError` whose message names the
+key path (``manipulated[0].allowed_change``), the value given and what was expected.
+
+Extension point
+---------------
+The optional sections ``analysis`` and ``report`` are kept as loosely validated tables (a dict or
+``None``) so that the command line can add its own sections. A later module may narrow them by
+subclassing::
+
+    class CLIStudy(Study):
+        analysis: AnalysisOptions | None = None
+
+``from_dict``/``from_toml`` are classmethods and validate with the subclass.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import pydantic
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from crbridge.errors import StudyFileError, ValidationError
+
+__all__ = [
+    "GainOptions",
+    "HoldupOptions",
+    "InputSpec",
+    "OutputSpec",
+    "PartSpec",
+    "StepOptions",
+    "Study",
+]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+def _finite(value: float | None, what: str) -> float | None:
+    if value is not None and not math.isfinite(value):
+        msg = f"expected a finite number for {what}, got {value!r}"
+        raise ValueError(msg)
+    return value
+
+
+class InputSpec(_Strict):
+    """One perturbed input (manipulated variable, disturbance or part input).
+
+    Attributes
+    ----------
+    name
+        Model variable name (an input or a tunable parameter of the model).
+    nominal
+        Nominal value in model units; ``None``: read from the model (its start value).
+    allowed_change
+        Allowed change Δu_max in model units (> 0); column j of the gain matrix is multiplied by it
+        (METHODS.md section 2). ``None`` for a manipulated variable or part input means "nominally at
+        mid-range", Δu_max = |nominal|; a disturbance must give it.
+    lower, upper
+        Optional bounds (model units) the perturbed values must respect (the model's own declared
+        bounds apply too).
+    unit
+        Optional unit string, for documentation and reports only.
+    """
+
+    name: str = Field(min_length=1)
+    nominal: float | None = None
+    allowed_change: float | None = Field(default=None, gt=0)
+    lower: float | None = None
+    upper: float | None = None
+    unit: str | None = None
+
+    @field_validator("nominal", "allowed_change")
+    @classmethod
+    def _is_finite(cls, v: float | None) -> float | None:
+        return _finite(v, "this value")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> InputSpec:
+        if self.lower is not None and self.upper is not None and not self.lower < self.upper:
+            msg = f"expected lower < upper, got lower={self.lower!r}, upper={self.upper!r}"
+            raise ValueError(msg)
+        if self.nominal is not None:
+            if self.lower is not None and self.nominal < self.lower:
+                msg = f"nominal {self.nominal!r} is below lower bound {self.lower!r}"
+                raise ValueError(msg)
+            if self.upper is not None and self.nominal > self.upper:
+                msg = f"nominal {self.nominal!r} is above upper bound {self.upper!r}"
+                raise ValueError(msg)
+        return self
+
+
+class OutputSpec(_Strict):
+    """One controlled (read) output.
+
+    Attributes
+    ----------
+    name
+        Model variable name (an output, a state or a local variable of the model).
+    span
+        Optional output range (model units, > 0) used for presentation scaling and as the scale of
+        the precision floor; output scaling does not change the RGA or the DC (METHODS.md section 2).
+    unit
+        Optional unit string, for documentation and reports only.
+    """
+
+    name: str = Field(min_length=1)
+    span: float | None = Field(default=None, gt=0)
+    unit: str | None = None
+
+
+def _name_shorthand(v: Any) -> Any:
+    """Allow ``"qw"`` for ``{"name": "qw"}`` in variable lists."""
+    if isinstance(v, list):
+        return [{"name": item} if isinstance(item, str) else item for item in v]
+    return v
+
+
+def _check_unique(names: list[str], what: str) -> None:
+    seen: set[str] = set()
+    dups = [n for n in names if n in seen or seen.add(n)]  # type: ignore[func-returns-value]
+    if dups:
+        msg = f"duplicate {what} name(s) {sorted(set(dups))}; each variable may appear once"
+        raise ValueError(msg)
+
+
+class PartSpec(_Strict):
+    """A component part (METHODS.md section 5): a subset of inputs and outputs studied on its own.
+
+    The inputs may include intermediate variables (streams connecting the parts) as long as the
+    part's model can set them; by default the part uses the study's model, or its own ``model``.
+
+    Attributes
+    ----------
+    name
+        Part name (e.g. ``"column1"``).
+    inputs
+        Inputs of the part (:class:`InputSpec`), MVs, DVs and intermediate variables alike.
+    outputs
+        Outputs of the part (:class:`OutputSpec`).
+    model, adapter, adapter_options
+        Optional model of this part alone (default: the study's).
+    """
+
+    name: str = Field(min_length=1)
+    inputs: list[InputSpec] = Field(min_length=1)
+    outputs: list[OutputSpec] = Field(min_length=1)
+    model: str | None = None
+    adapter: str | None = None
+    adapter_options: dict[str, Any] = Field(default_factory=dict)
+
+    _shorthand = field_validator("inputs", "outputs", mode="before")(lambda cls, v: _name_shorthand(v))
+
+    @model_validator(mode="after")
+    def _unique(self) -> PartSpec:
+        _check_unique([i.name for i in self.inputs], "part input")
+        _check_unique([o.name for o in self.outputs], "part output")
+        return self
+
+
+class StepOptions(_Strict):
+    """Step control of the finite-difference engine (METHODS.md section 4).
+
+    Steps are relative to each input's allowed change: δ_j = relative step × Δu_j,max.
+
+    Attributes
+    ----------
+    initial
+        First relative step (default 0.01).
+    min, max
+        Smallest and largest relative step the control may use.
+    shrink_factor
+        Factor (< 1) applied when the one-sided gains disagree or a run fails.
+    grow_factor
+        Factor (> 1) applied when no output changes by more than the precision floor.
+    asymmetry_tol
+        Largest accepted asymmetry |g+ − g−| / (½(|g+| + |g−|)) of the one-sided gains, over the
+        outputs that responded above the precision floor (direction-insensitivity rule).
+    solver_tol
+        Relative convergence tolerance of the simulator's steady-state solve.
+    precision_factor
+        An output change counts as significant when it exceeds precision_factor × solver_tol ×
+        scale (scale: the output's span, else |y*|, else 1): the precision floor.
+    max_shrink, max_grow
+        Largest number of shrink and grow iterations per input.
+    max_retries
+        Retries with a smaller step after a perturbed run failed to converge.
+    """
+
+    initial: float = Field(default=1e-2, gt=0)
+    min: float = Field(default=1e-7, gt=0)
+    max: float = Field(default=0.5, gt=0)
+    shrink_factor: float = Field(default=0.2, gt=0, lt=1)
+    grow_factor: float = Field(default=10.0, gt=1)
+    asymmetry_tol: float = Field(default=1e-2, gt=0)
+    solver_tol: float = Field(default=1e-9, gt=0)
+    precision_factor: float = Field(default=1e3, gt=1)
+    max_shrink: int = Field(default=6, ge=0)
+    max_grow: int = Field(default=4, ge=0)
+    max_retries: int = Field(default=3, ge=0)
+
+    @model_validator(mode="after")
+    def _order(self) -> StepOptions:
+        if not self.min <= self.initial <= self.max:
+            msg = (
+                f"expected min <= initial <= max for the relative steps, got min={self.min!r}, "
+                f"initial={self.initial!r}, max={self.max!r}"
+            )
+            raise ValueError(msg)
+        return self
+
+
+class GainOptions(_Strict):
+    """How the gains are obtained.
+
+    Attributes
+    ----------
+    method
+        ``"auto"`` (exact when the adapter declares the ``jacobian`` capability, else finite
+        differences), ``"fd"`` (always finite differences) or ``"exact"`` (K = D − C A⁻¹ B; an error
+        when the adapter cannot).
+    cross_check
+        With exact gains, also run the finite-difference engine and report the relative difference
+        per column.
+    sparse_threshold
+        Number of states above which A⁻¹B is computed with a sparse LU factorisation.
+    timeout
+        Wall-clock limit per solve in seconds (``None``: the adapter's default).
+    """
+
+    method: Literal["auto", "fd", "exact"] = "auto"
+    cross_check: bool = False
+    sparse_threshold: int = Field(default=200, ge=1)
+    timeout: float | None = Field(default=None, gt=0)
+
+
+class HoldupOptions(_Strict):
+    """Collection of holdup data at the nominal point (METHODS.md sections 4 and 5).
+
+    Attributes
+    ----------
+    collect
+        ``"auto"`` (when the adapter declares the capability), ``"always"`` (error when it cannot)
+        or ``"never"``.
+    """
+
+    collect: Literal["auto", "always", "never"] = "auto"
+
+
+class Study(_Strict):
+    """A perturbation study (METHODS.md sections 2 and 4).
+
+    Attributes
+    ----------
+    name
+        Study name (reports, study directories).
+    model
+        Model reference the adapter opens (a path, a bundled model name, ``"module:Class"``).
+    adapter
+        Registered adapter name (``None``: the first adapter that can open ``model``). A
+        ``"module:Class"`` string names an :class:`~crbridge.adapter.Adapter` class directly.
+    adapter_options
+        Keyword options for the adapter's ``open``.
+    manipulated
+        Manipulated variables (columns of P).
+    disturbances
+        Disturbances (columns of Pd).
+    controlled
+        Controlled outputs (rows of P and Pd).
+    parts
+        Optional component parts, each studied on its own.
+    steps, gains, holdups
+        Engine options (:class:`StepOptions`, :class:`GainOptions`, :class:`HoldupOptions`).
+    analysis, report
+        Optional tables for later stages (extension point, see the module docstring).
+    """
+
+    name: str = "study"
+    model: str | None = None
+    adapter: str | None = None
+    adapter_options: dict[str, Any] = Field(default_factory=dict)
+    manipulated: list[InputSpec] = Field(min_length=1)
+    disturbances: list[InputSpec] = Field(default_factory=list)
+    controlled: list[OutputSpec] = Field(min_length=1)
+    parts: list[PartSpec] = Field(default_factory=list)
+    steps: StepOptions = Field(default_factory=StepOptions)
+    gains: GainOptions = Field(default_factory=GainOptions)
+    holdups: HoldupOptions = Field(default_factory=HoldupOptions)
+    analysis: dict[str, Any] | None = None
+    report: dict[str, Any] | None = None
+
+    _shorthand = field_validator("manipulated", "disturbances", "controlled", mode="before")(
+        lambda cls, v: _name_shorthand(v)
+    )
+
+    @field_validator("manipulated", "disturbances", "controlled", "parts")
+    @classmethod
+    def _unique_names(cls, v: list[Any]) -> list[Any]:
+        _check_unique([item.name for item in v], "entry")
+        return v
+
+    @field_validator("disturbances")
+    @classmethod
+    def _dv_scaled(cls, v: list[InputSpec]) -> list[InputSpec]:
+        for i, d in enumerate(v):
+            if d.allowed_change is None:
+                msg = (
+                    f"disturbance [{i}] {d.name!r} needs allowed_change: the bound of the disturbance "
+                    "in model units (> 0), e.g. 5 for +-5 degC"
+                )
+                raise ValueError(msg)
+        return v
+
+    @model_validator(mode="after")
+    def _consistent(self) -> Study:
+        both = sorted({v.name for v in self.manipulated} & {v.name for v in self.disturbances})
+        if both:
+            msg = f"variable(s) {both} listed as both manipulated variable and disturbance"
+            raise ValueError(msg)
+        inputs = {v.name for v in self.manipulated} | {v.name for v in self.disturbances}
+        clash = sorted(inputs & {v.name for v in self.controlled})
+        if clash:
+            msg = f"variable(s) {clash} listed as both input and controlled output"
+            raise ValueError(msg)
+        return self
+
+    # --- construction ---------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], *, source: str | Path | None = None) -> Study:
+        """Validate a plain mapping into a study.
+
+        Parameters
+        ----------
+        data
+            The study as nested dicts/lists (the TOML layout).
+        source
+            File the data came from, quoted in error messages.
+
+        Raises
+        ------
+        ValidationError
+            (or :class:`StudyFileError` when ``source`` is given) naming the key path, the value and
+            what was expected.
+        """
+        if not isinstance(data, Mapping):
+            msg = f"expected a mapping (table) for a study, got {type(data).__name__}"
+            raise ValidationError(msg, key="", value=data, expected="mapping")
+        try:
+            return cls.model_validate(dict(data))
+        except pydantic.ValidationError as exc:
+            raise _convert(exc, source) from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> Study:
+        """Read a study from a TOML file (top-level keys as in :meth:`from_dict`).
+
+        Raises
+        ------
+        StudyFileError
+            The file is missing, not valid TOML (with line) or not a valid study.
+        """
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            msg = f"cannot read study file {str(path)!r}: {exc.strerror or exc}"
+            raise StudyFileError(msg, file=path) from None
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            msg = f"study file {str(path)!r} is not valid TOML: {exc}"
+            raise StudyFileError(msg, file=path, line=getattr(exc, "lineno", None)) from None
+        return cls.from_dict(data, source=path)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Return the study as plain JSON/TOML-compatible data (``from_dict`` round-trips it)."""
+        return self.model_dump(mode="json")
+
+    # --- helpers used by the engine ----------------------------------------------------------------
+    @property
+    def inputs(self) -> list[InputSpec]:
+        """Manipulated variables followed by disturbances."""
+        return [*self.manipulated, *self.disturbances]
+
+
+def _loc_to_path(loc: tuple[Any, ...]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif isinstance(part, str) and part.startswith(("function-", "lambda")):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _convert(exc: pydantic.ValidationError, source: str | Path | None) -> ValidationError:
+    """Turn pydantic's error into crbridge's, naming every key path, value and expectation."""
+    lines = []
+    first: dict[str, Any] = {}
+    for err in exc.errors(include_url=False):
+        path = _loc_to_path(tuple(err.get("loc", ()))) or "<study>"
+        msg = str(err.get("msg", "invalid value"))
+        msg = msg.removeprefix("Value error, ")
+        if err.get("type") == "extra_forbidden":
+            msg = "unknown key (not part of the study format; check the spelling)"
+        value = err.get("input")
+        shown = repr(value)
+        if len(shown) > 80:
+            shown = shown[:77] + "..."
+        got = "" if path == "<study>" else f" (got {shown})"
+        lines.append(f"  {path}: {msg}{got}")
+        if not first:
+            first = {"key": path, "value": value, "expected": msg}
+    where = f" in {str(source)!r}" if source is not None else ""
+    text = f"invalid study{where}:\n" + "\n".join(lines)
+    if source is not None:
+        return StudyFileError(text, file=Path(source), **first)
+    return ValidationError(text, **first)
