@@ -9,12 +9,16 @@ know it; the heuristics then use the documented defaults and say so.
 
 from __future__ import annotations
 
-from typing import Literal
+from collections.abc import Mapping
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import ValidationError as _PydanticValidationError
 
-__all__ = ["ColumnHoldup", "ExchangerHoldup", "Holdup", "VesselHoldup"]
+from crbridge.errors import ValidationError
+
+__all__ = ["ColumnHoldup", "ExchangerHoldup", "Holdup", "VesselHoldup", "holdup_from_dict"]
 
 
 class _HoldupBase(BaseModel):
@@ -69,6 +73,27 @@ class ColumnHoldup(_HoldupBase):
                 raise ValueError(msg)
         return v
 
+    @model_validator(mode="after")
+    def _consistent(self) -> ColumnHoldup:
+        lengths = {
+            name: len(v)
+            for name, v in (
+                ("tray_holdup_m3", self.tray_holdup_m3),
+                ("tray_liquid_flow_m3_per_min", self.tray_liquid_flow_m3_per_min),
+            )
+            if v is not None
+        }
+        if self.n_trays is not None:
+            lengths["n_trays"] = self.n_trays
+        if len(set(lengths.values())) > 1:
+            msg = f"tray counts disagree: {lengths}"
+            raise ValueError(msg)
+        n = next(iter(lengths.values()), None)
+        if self.feed_tray is not None and n is not None and self.feed_tray > n:
+            msg = f"feed_tray = {self.feed_tray} is above the top tray ({n}; trays count from the bottom)"
+            raise ValueError(msg)
+        return self
+
 
 class ExchangerHoldup(_HoldupBase):
     """Holdup data of a heat exchanger outside a column (METHODS.md section 5, "Heat exchanger").
@@ -89,6 +114,10 @@ class ExchangerHoldup(_HoldupBase):
         Number of tubes.
     shell_diameter_m
         Shell inside diameter, m.
+    tube_length_m
+        Tube length, m (optional; otherwise derived as area / (n_tubes pi d_o)).
+
+    The derived volumes are computed by :func:`crbridge.heuristics.exchanger_volumes`.
     """
 
     kind: Literal["exchanger"] = "exchanger"
@@ -101,6 +130,7 @@ class ExchangerHoldup(_HoldupBase):
     tube_outer_diameter_m: float | None = Field(default=None, gt=0)
     n_tubes: int | None = Field(default=None, ge=1)
     shell_diameter_m: float | None = Field(default=None, gt=0)
+    tube_length_m: float | None = Field(default=None, gt=0)
 
 
 class VesselHoldup(_HoldupBase):
@@ -124,3 +154,38 @@ class VesselHoldup(_HoldupBase):
 
 #: Any holdup record.
 Holdup = ColumnHoldup | ExchangerHoldup | VesselHoldup
+
+
+_KINDS: dict[str, type[_HoldupBase]] = {
+    "column": ColumnHoldup,
+    "exchanger": ExchangerHoldup,
+    "vessel": VesselHoldup,
+}
+
+
+def holdup_from_dict(data: Mapping[str, Any]) -> Holdup:
+    """Build a holdup record from its dict form (``{"kind": "column" | "exchanger" | "vessel", ...}``).
+
+    Parameters
+    ----------
+    data
+        Field values as in the classes above, with ``kind`` saying which class.
+
+    Raises
+    ------
+    crbridge.errors.ValidationError
+        Unknown ``kind`` or a field that is missing, unknown or out of range (message names it).
+    """
+    kind = data.get("kind")
+    if kind not in _KINDS:
+        msg = f"holdup 'kind' must be one of {sorted(_KINDS)}, got {kind!r}"
+        raise ValidationError(msg, key="kind", value=kind, expected=sorted(_KINDS))
+    try:
+        return _KINDS[kind].model_validate(dict(data))  # type: ignore[return-value]
+    except _PydanticValidationError as exc:
+        problems = "; ".join(
+            f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']} (got {err.get('input')!r})"
+            for err in exc.errors()
+        )
+        msg = f"invalid {kind} holdup data: {problems}"
+        raise ValidationError(msg, key=kind, value=dict(data), expected="valid holdup fields") from None
