@@ -730,7 +730,7 @@ class TransferMatrix(FrequencyModel):
         )
 
     def __getitem__(self, key: Any) -> Element | TransferMatrix:
-        """``P["y1", "u2"]`` -> :class:`Element`; ``P[["y1"], :]``, ``P["y1", ["u1", "u2"]]`` -> sub-matrix."""
+        """``P["y", "u"]`` -> :class:`Element`; ``P[["y"], :]`` or ``P["y", ["u1", "u2"]]`` -> sub-matrix."""
         if not isinstance(key, tuple) or len(key) != 2:
             msg = "index a TransferMatrix with [output, input], e.g. P['xD', 'L'] or P[['xD'], :]"
             raise ValidationError(msg, key="key", value=key)
