@@ -1,0 +1,982 @@
+"""Closed-loop simulation core: decentralized PI control of a linear plant or of a live model.
+
+Two plants, one controller, one set of metrics (METHODS.md sections 8 and 10):
+
+* :class:`LinearPlantSimulator` steps a transfer matrix ``y = P(s) u + Pd(s) d`` with **exact dead
+  times** in the time domain. Each element's rational part (``Element.tf()``) is turned into a
+  state-space realisation and discretised exactly for inputs held constant over a step
+  (zero-order hold, matrix exponential). The dead time ``theta = (m + f) dt`` (``m`` whole steps,
+  ``0 <= f < 1``) is split into a sample shift of ``m`` steps and a *fractional* part handled exactly
+  by the modified-z transform: over one step the delayed input equals the input of sample
+  ``k - m - 1`` for the first ``f dt`` and of sample ``k - m`` for the rest, so
+  ``x[k+1] = Phi x[k] + (Gamma(dt) - Gamma((1-f) dt)) u[k-m-1] + Gamma((1-f) dt) u[k-m]`` with
+  ``Gamma(h) = int_0^h exp(A s) ds B``. The response at the sample instants is therefore exact for
+  any dead time and any step ``dt`` (no Pade approximation, no rounding of delays to the grid).
+* :class:`SessionPlant` runs the same controllers against a :class:`~crbridge.adapter.Session`
+  that declares the ``dynamic`` capability (an FMU by co-simulation, a Python ODE model): at each
+  control interval the CVs are read, the PI law computes the MVs, they are set, and the model is
+  advanced to the next interval.
+
+The controller (:class:`DecentralizedPI`) is the METHODS.md section 8 PI law in position form,
+``OP = OP_ss + Kc [E + (1/tau_i) int E dt]``, ``E = SP - PV``, sampled at the simulation step (the
+linear plant) or the control interval (a session) with the MV held between samples. Everything is
+in the plant's own units and in deviation from the nominal steady state; ``Kc`` is in MV units per
+CV unit (the percent-of-range form of section 8 is the same law after scaling both by their
+ranges). A negative ``Kc`` is a direct-acting controller.
+
+Anti-windup: **conditional integration** (clamping) by default: while an MV sits at a limit, the
+integral is frozen unless the error would drive the MV back inside the limits. Back-calculation
+(``anti_windup="back_calculation"``, tracking time ``T_t``, default ``tau_i``) and no protection
+(``"none"``) are available for comparison.
+
+Measurement convention: the PV used at sample ``k`` is the plant output just *before* the MV of
+sample ``k`` is applied (left limit), so an element with direct feed-through and no dead time acts
+with a one-sample lag instead of creating an algebraic loop.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from crbridge.errors import AnalysisError, CapabilityError, UnknownVariableError, ValidationError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from crbridge.adapter import Session
+
+__all__ = [
+    "ClosedLoopResult",
+    "DecentralizedPI",
+    "LinearPlantSimulator",
+    "PILoop",
+    "Scenario",
+    "SessionPlant",
+    "closed_loop_metrics",
+    "default_step",
+    "run_closed_loop",
+    "simulate_linear",
+    "simulate_session",
+    "step_response",
+]
+
+AntiWindup = Literal["conditional", "back_calculation", "none"]
+
+
+# --------------------------------------------------------------------------------------------------
+# controller
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PILoop:
+    """One PI loop of a decentralized controller (METHODS.md section 8).
+
+    Attributes
+    ----------
+    cv, mv
+        Names of the controlled output and of the manipulated input it is paired with.
+    Kc
+        Controller gain in MV units per CV unit (negative: direct acting).
+    tau_i
+        Integral time in the plant's time unit (``inf``: proportional only).
+    lower, upper
+        Actuator limits of the MV as deviations from its nominal value, in MV units
+        (``-inf``/``inf``: unlimited).
+    """
+
+    cv: str
+    mv: str
+    Kc: float
+    tau_i: float
+    lower: float = -math.inf
+    upper: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.Kc):
+            msg = f"PI loop {self.cv}-{self.mv}: Kc must be a finite number, got {self.Kc!r}"
+            raise ValidationError(msg, key="Kc", value=self.Kc, expected="finite float")
+        if not self.tau_i > 0:
+            msg = f"PI loop {self.cv}-{self.mv}: tau_i must be > 0 (inf for P only), got {self.tau_i!r}"
+            raise ValidationError(msg, key="tau_i", value=self.tau_i, expected="> 0")
+        if not self.lower <= 0.0 <= self.upper:
+            msg = (
+                f"PI loop {self.cv}-{self.mv}: the actuator limits [{self.lower}, {self.upper}] (deviation "
+                "from nominal) must contain 0, the nominal operating point"
+            )
+            raise ValidationError(msg, key="limits", value=(self.lower, self.upper),
+                                  expected="lower <= 0 <= upper")
+
+    @property
+    def name(self) -> str:
+        """Loop label ``"cv-mv"``."""
+        return f"{self.cv}-{self.mv}"
+
+
+@dataclass(frozen=True)
+class DecentralizedPI:
+    """A set of single-loop PI controllers (one MV per CV) with actuator limits and anti-windup.
+
+    Attributes
+    ----------
+    loops
+        The :class:`PILoop` objects; every CV and every MV may appear once.
+    anti_windup
+        ``"conditional"`` (integration frozen while saturated and the error pushes further out;
+        the default), ``"back_calculation"`` (the integral tracks the saturated MV with time
+        constant ``tracking_time``) or ``"none"``.
+    tracking_time
+        Back-calculation tracking time ``T_t`` in the plant's time unit; ``None`` uses each loop's
+        ``tau_i``.
+    """
+
+    loops: tuple[PILoop, ...]
+    anti_windup: AntiWindup = "conditional"
+    tracking_time: float | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "loops", tuple(self.loops))
+        if not self.loops:
+            msg = "a decentralized controller needs at least one PI loop"
+            raise ValidationError(msg, key="loops", value=(), expected="one or more PILoop")
+        for attr in ("cv", "mv"):
+            names = [getattr(lp, attr) for lp in self.loops]
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                msg = (f"{attr.upper()} {dup} appear in more than one PI loop; "
+                       f"each {attr.upper()} may be used once")
+                raise ValidationError(msg, key=attr, value=dup, expected="unique names")
+        if self.anti_windup not in ("conditional", "back_calculation", "none"):
+            msg = (
+                f"anti_windup={self.anti_windup!r} is not known; expected 'conditional', "
+                "'back_calculation' or 'none'"
+            )
+            raise ValidationError(msg, key="anti_windup", value=self.anti_windup,
+                                  expected="conditional|back_calculation|none")
+        if self.tracking_time is not None and not self.tracking_time > 0:
+            msg = f"tracking_time must be > 0, got {self.tracking_time!r}"
+            raise ValidationError(msg, key="tracking_time", value=self.tracking_time, expected="> 0")
+
+    @property
+    def cvs(self) -> list[str]:
+        """Controlled variables in loop order."""
+        return [lp.cv for lp in self.loops]
+
+    @property
+    def mvs(self) -> list[str]:
+        """Manipulated variables in loop order."""
+        return [lp.mv for lp in self.loops]
+
+    def with_limits(self, limits: Mapping[str, tuple[float, float] | float]) -> DecentralizedPI:
+        """Return a copy with new MV limits.
+
+        Parameters
+        ----------
+        limits
+            ``{mv: (lower, upper)}`` deviations from nominal, or ``{mv: allowed_change}`` for the
+            symmetric limits ``+-allowed_change`` (METHODS.md section 2), in MV units.
+        """
+        new = []
+        for lp in self.loops:
+            if lp.mv in limits:
+                lo, hi = _as_limits(lp.mv, limits[lp.mv])
+                new.append(PILoop(lp.cv, lp.mv, lp.Kc, lp.tau_i, lo, hi))
+            else:
+                new.append(lp)
+        return DecentralizedPI(tuple(new), self.anti_windup, self.tracking_time)
+
+    def to_frame(self) -> pd.DataFrame:
+        """Tuning table: one row per loop (Kc, tau_i, lower, upper)."""
+        rows = {lp.name: {"cv": lp.cv, "mv": lp.mv, "Kc": lp.Kc, "tau_i": lp.tau_i,
+                          "lower": lp.lower, "upper": lp.upper} for lp in self.loops}
+        return pd.DataFrame.from_dict(rows, orient="index")
+
+
+def _as_limits(mv: str, spec: Any) -> tuple[float, float]:
+    if np.ndim(spec) == 0:
+        r = float(spec)
+        if not r > 0:
+            msg = f"allowed change of MV {mv!r} must be > 0, got {spec!r}"
+            raise ValidationError(msg, key=mv, value=spec, expected="> 0")
+        return -r, r
+    try:
+        lo, hi = (float(v) for v in spec)
+    except (TypeError, ValueError):
+        msg = f"limits of MV {mv!r} must be a number or a (lower, upper) pair, got {spec!r}"
+        raise ValidationError(msg, key=mv, value=spec, expected="float or (lower, upper)") from None
+    return lo, hi
+
+
+class _PIState:
+    """Running state of a :class:`DecentralizedPI` (integrals), sampled with step ``dt``."""
+
+    def __init__(self, ctrl: DecentralizedPI, dt: float) -> None:
+        self.ctrl = ctrl
+        self.dt = float(dt)
+        self.Kc = np.array([lp.Kc for lp in ctrl.loops], dtype=float)
+        self.inv_ti = np.array([0.0 if math.isinf(lp.tau_i) else 1.0 / lp.tau_i for lp in ctrl.loops])
+        self.lo = np.array([lp.lower for lp in ctrl.loops], dtype=float)
+        self.hi = np.array([lp.upper for lp in ctrl.loops], dtype=float)
+        tt = [ctrl.tracking_time or lp.tau_i for lp in ctrl.loops]
+        self.inv_tt = np.array([0.0 if math.isinf(t) else 1.0 / t for t in tt])
+        self.integral = np.zeros(len(ctrl.loops))
+
+    def step(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Return (MV deviations after the limits, saturation flags) for errors ``e``; update integrals."""
+        v = self.Kc * (e + self.inv_ti * self.integral)
+        u = np.clip(v, self.lo, self.hi)
+        sat = (u != v) | (u <= self.lo) | (u >= self.hi)
+        mode = self.ctrl.anti_windup
+        if mode == "conditional":
+            push = self.Kc * e  # direction in which integrating would move the MV
+            frozen = ((u >= self.hi) & (push > 0)) | ((u <= self.lo) & (push < 0))
+            self.integral = self.integral + np.where(frozen, 0.0, e * self.dt)
+        elif mode == "back_calculation":
+            with np.errstate(divide="ignore", invalid="ignore"):
+                track = np.where(self.Kc != 0, (u - v) / self.Kc, 0.0)
+            self.integral = self.integral + self.dt * (e + track * self.inv_tt / np.where(
+                self.inv_ti > 0, self.inv_ti, 1.0))
+        else:
+            self.integral = self.integral + e * self.dt
+        return u, sat
+
+
+# --------------------------------------------------------------------------------------------------
+# scenario
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Scenario:
+    """Steps applied to a closed loop.
+
+    Attributes
+    ----------
+    setpoints
+        ``{cv: step}`` set-point changes (deviation, CV units) applied at ``t_step``.
+    disturbances
+        ``{dv: step}`` disturbance steps (deviation, DV units) applied at ``t_step``.
+    t_end
+        Length of the run in the plant's time unit.
+    t_step
+        Time of the steps (rounded up to the next sample of the simulation grid).
+    name
+        Label used in tables and plots.
+    """
+
+    setpoints: Mapping[str, float] = field(default_factory=dict)
+    disturbances: Mapping[str, float] = field(default_factory=dict)
+    t_end: float = 100.0
+    t_step: float = 0.0
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "setpoints", {str(k): float(v) for k, v in dict(self.setpoints).items()})
+        dist = {str(k): float(v) for k, v in dict(self.disturbances).items()}
+        object.__setattr__(self, "disturbances", dist)
+        if not (math.isfinite(self.t_end) and self.t_end > 0):
+            msg = f"scenario t_end must be a positive time, got {self.t_end!r}"
+            raise ValidationError(msg, key="t_end", value=self.t_end, expected="> 0")
+        if not 0 <= self.t_step < self.t_end:
+            msg = f"scenario t_step={self.t_step!r} must lie in [0, t_end={self.t_end})"
+            raise ValidationError(msg, key="t_step", value=self.t_step, expected="0 <= t_step < t_end")
+        if not self.name:
+            parts = [f"SP {k} {v:+g}" for k, v in self.setpoints.items()]
+            parts += [f"{k} {v:+g}" for k, v in self.disturbances.items()]
+            object.__setattr__(self, "name", ", ".join(parts) or "no step")
+
+
+# --------------------------------------------------------------------------------------------------
+# linear plant with exact dead times
+# --------------------------------------------------------------------------------------------------
+def _gamma(A: np.ndarray, B: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Return ``exp(A h)`` and ``int_0^h exp(A s) ds B`` (matrix exponential of the augmented matrix)."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A * h
+    M[:n, n:] = B * h
+    E = expm(M)
+    return E[:n, :n], E[:n, n:]
+
+
+def _realise(num: np.ndarray, den: np.ndarray, where: str) -> tuple[np.ndarray, ...]:
+    """Controllable-canonical state space of ``num/den`` (proper), as float arrays."""
+    num = np.atleast_1d(np.asarray(num, dtype=float))
+    den = np.atleast_1d(np.asarray(den, dtype=float))
+    den = np.trim_zeros(den, "f")
+    if den.size == 0:
+        msg = f"element {where} has a zero denominator"
+        raise AnalysisError(msg, element=where)
+    num = np.trim_zeros(num, "f")
+    if num.size == 0:
+        num = np.zeros(1)
+    if num.size > den.size:
+        msg = (f"element {where} is improper (numerator degree {num.size - 1} > "
+               f"denominator degree {den.size - 1})")
+        raise AnalysisError(msg, element=where)
+    if not (np.all(np.isfinite(num)) and np.all(np.isfinite(den))):
+        msg = f"element {where} has non-finite coefficients: num={num}, den={den}"
+        raise AnalysisError(msg, element=where)
+    n = den.size - 1
+    if n == 0:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[0]]])
+    from scipy.signal import tf2ss
+
+    A, B, C, D = tf2ss(num, den)
+    return np.asarray(A, float), np.asarray(B, float), np.asarray(C, float), np.asarray(D, float)
+
+
+def _elements_of(model: Any, what: str) -> tuple[list[list[Any]], list[str], list[str]]:
+    try:
+        elements = model.elements
+        inputs = list(model.inputs)
+        outputs = list(model.outputs)
+    except AttributeError:
+        msg = (
+            f"{what} must be a crbridge TransferMatrix (with .elements, .inputs, .outputs), "
+            f"got {type(model).__name__}"
+        )
+        raise ValidationError(msg, key=what, value=type(model).__name__, expected="TransferMatrix") from None
+    return elements, inputs, outputs
+
+
+class LinearPlantSimulator:
+    """Sample-exact time-domain simulation of ``y = P(s) u + Pd(s) d`` with dead times.
+
+    Parameters
+    ----------
+    P
+        Plant transfer matrix (:class:`crbridge.lti.TransferMatrix`): elements with ``.tf()`` (the
+        rational part) and ``.theta`` (dead time, plant time unit).
+    dt
+        Sample step in the plant's time unit; inputs are held constant over each step.
+    Pd
+        Optional disturbance transfer matrix with the same outputs.
+
+    Notes
+    -----
+    See the module docstring for the discretisation (ZOH, exact fractional delays). Call
+    :meth:`output` to read ``y`` at the current sample (left limit), then :meth:`update` with the
+    inputs held over the next step.
+    """
+
+    def __init__(self, P: Any, dt: float, Pd: Any | None = None) -> None:
+        if not (math.isfinite(dt) and dt > 0):
+            msg = f"simulation step dt must be > 0, got {dt!r}"
+            raise ValidationError(msg, key="dt", value=dt, expected="> 0")
+        self.dt = float(dt)
+        el_p, self.inputs, self.outputs = _elements_of(P, "P")
+        blocks: list[tuple[int, int, Any]] = [(i, j, el_p[i][j]) for i in range(len(el_p))
+                                               for j in range(len(el_p[i]))]
+        self.disturbances: list[str] = []
+        if Pd is not None:
+            el_d, self.disturbances, out_d = _elements_of(Pd, "Pd")
+            if list(out_d) != list(self.outputs):
+                msg = f"Pd outputs {out_d} differ from P outputs {self.outputs}"
+                raise ValidationError(msg, key="Pd.outputs", value=out_d, expected=self.outputs)
+            nu = len(self.inputs)
+            blocks += [(i, nu + j, el_d[i][j]) for i in range(len(el_d)) for j in range(len(el_d[i]))]
+        self.time_unit = getattr(P, "time_unit", "min")
+        self.n_in = len(self.inputs) + len(self.disturbances)
+        self.ny = len(self.outputs)
+        labels = self.inputs + self.disturbances
+        phis, g1s, g2s, cs, ds, jidx, iidx, shift = [], [], [], [], [], [], [], []
+        for i, j, el in blocks:
+            where = f"{self.outputs[i]}/{labels[j]}"
+            num, den = el.tf()
+            theta = float(getattr(el, "theta", 0.0) or 0.0)
+            if not (math.isfinite(theta) and theta >= 0):
+                msg = f"element {where} has dead time {theta!r}; expected a finite value >= 0"
+                raise AnalysisError(msg, element=where, value=theta)
+            A, B, C, D = _realise(num, den, where)
+            if A.size and np.all(np.asarray(num, float) == 0):
+                continue  # exact zero element: no state needed
+            ratio = theta / self.dt
+            m = math.floor(ratio + 1e-9)
+            f = max(ratio - m, 0.0)
+            if f < 1e-9:
+                f = 0.0
+            if A.shape[0]:
+                Phi, G_full = _gamma(A, B, self.dt)
+                if f > 0:
+                    _, G_part = _gamma(A, B, (1.0 - f) * self.dt)
+                else:
+                    G_part = G_full
+                G1, G2 = G_full - G_part, G_part
+            else:
+                Phi = np.zeros((0, 0))
+                G1 = G2 = np.zeros((0, 1))
+            phis.append(Phi)
+            g1s.append(G1[:, 0])
+            g2s.append(G2[:, 0])
+            cs.append(C[0, :])
+            ds.append(float(D[0, 0]))
+            jidx.append(j)
+            iidx.append(i)
+            shift.append(m)
+        n = sum(p.shape[0] for p in phis)
+        ne = len(phis)
+        self.Phi = np.zeros((n, n))
+        self.G1 = np.zeros((n, ne))
+        self.G2 = np.zeros((n, ne))
+        self.C = np.zeros((self.ny, n))
+        self.D = np.zeros((self.ny, ne))
+        pos = 0
+        for e in range(ne):
+            k = phis[e].shape[0]
+            self.Phi[pos:pos + k, pos:pos + k] = phis[e]
+            self.G1[pos:pos + k, e] = g1s[e]
+            self.G2[pos:pos + k, e] = g2s[e]
+            self.C[iidx[e], pos:pos + k] = cs[e]
+            self.D[iidx[e], e] = ds[e]
+            pos += k
+        self.jidx = np.array(jidx, dtype=int)
+        self.shift = np.array(shift, dtype=int)
+        self.pad = int(self.shift.max()) + 2 if ne else 2
+        self.reset(0)
+
+    def reset(self, n_steps: int) -> None:
+        """Start from the nominal steady state (all deviations zero) with room for ``n_steps`` samples."""
+        self.k = 0
+        self.x = np.zeros(self.Phi.shape[0])
+        self.hist = np.zeros((self.pad + max(int(n_steps), 0) + 2, self.n_in))
+
+    def _grow(self) -> None:
+        self.hist = np.vstack([self.hist, np.zeros_like(self.hist)])
+
+    def output(self) -> np.ndarray:
+        """Outputs ``y(k dt)`` (left limit) as deviations, in output units."""
+        v1 = self.hist[self.k + self.pad - self.shift - 1, self.jidx]
+        return self.C @ self.x + self.D @ v1
+
+    def update(self, inputs: np.ndarray) -> None:
+        """Hold ``inputs`` (MVs then DVs, deviations) over ``[k dt, (k+1) dt)`` and advance one step."""
+        if self.k + self.pad + 1 >= self.hist.shape[0]:
+            self._grow()
+        row = self.k + self.pad
+        self.hist[row] = inputs
+        v1 = self.hist[row - self.shift - 1, self.jidx]
+        v2 = self.hist[row - self.shift, self.jidx]
+        self.x = self.Phi @ self.x + self.G1 @ v1 + self.G2 @ v2
+        self.k += 1
+
+
+def default_step(P: Any, Pd: Any | None = None, t_end: float | None = None) -> float:
+    """Pick a simulation step: a twentieth of the fastest time constant (poles of the rational parts),
+    a tenth of the smallest non-zero dead time, and at most ``t_end / 2000`` (plant time unit)."""
+    cands: list[float] = []
+    for model in (P, Pd):
+        if model is None:
+            continue
+        elements, _, _ = _elements_of(model, "P" if model is P else "Pd")
+        for row in elements:
+            for el in row:
+                _, den = el.tf()
+                den = np.trim_zeros(np.atleast_1d(np.asarray(den, float)), "f")
+                if den.size > 1:
+                    roots = np.roots(den)
+                    mags = np.abs(roots[np.abs(roots) > 0])
+                    if mags.size:
+                        cands.append(0.05 / float(mags.max()))
+                th = float(getattr(el, "theta", 0.0) or 0.0)
+                if th > 0:
+                    cands.append(th / 10.0)
+    if t_end is not None:
+        cands.append(t_end / 2000.0)
+    return min(cands) if cands else 0.1 if t_end is None else t_end / 2000.0
+
+
+def step_response(P: Any, t: np.ndarray | float, *, input: str | None = None,
+                  dt: float | None = None) -> pd.DataFrame:
+    """Open-loop unit-step response of a transfer matrix with exact dead times.
+
+    Parameters
+    ----------
+    P
+        Transfer matrix (:class:`crbridge.lti.TransferMatrix`).
+    t
+        End time (float) or an increasing grid of times starting at 0 (plant time unit). With a
+        grid, its spacing must be uniform and is used as the step.
+    input
+        Name of the input stepped by +1 at ``t = 0`` (default: the first input).
+    dt
+        Step when ``t`` is an end time (default :func:`default_step`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index time, one column per output (deviation, output units).
+    """
+    if np.ndim(t) == 0:
+        t_end = float(t)
+        h = dt or default_step(P, t_end=t_end)
+        n = math.ceil(t_end / h - 1e-9)
+        grid = np.arange(n + 1) * h
+    else:
+        grid = np.asarray(t, dtype=float)
+        steps = np.diff(grid)
+        if grid[0] != 0 or steps.size == 0 or np.ptp(steps) > 1e-9 * max(1.0, grid[-1]):
+            msg = "step_response: t must be an end time or a uniform grid starting at 0"
+            raise ValidationError(msg, key="t", value="grid", expected="uniform grid from 0")
+        h = float(steps.mean())
+    sim = LinearPlantSimulator(P, h)
+    j = 0
+    if input is not None:
+        if input not in sim.inputs:
+            msg = f"step_response: {input!r} is not an input of the plant; inputs are {sim.inputs}"
+            raise UnknownVariableError(msg, variable=input)
+        j = sim.inputs.index(input)
+    sim.reset(len(grid))
+    u = np.zeros(sim.n_in)
+    u[j] = 1.0
+    out = np.empty((len(grid), sim.ny))
+    for k in range(len(grid)):
+        out[k] = sim.output()  # y(t_k), left limit: the step held since t = 0 acts from sample 1 on
+        sim.update(u)
+    return pd.DataFrame(out, index=pd.Index(grid, name="time"), columns=sim.outputs)
+
+
+# --------------------------------------------------------------------------------------------------
+# plants driven by the closed loop
+# --------------------------------------------------------------------------------------------------
+class _LinearRunner:
+    def __init__(self, sim: LinearPlantSimulator, mvs: list[str], dvs: list[str]) -> None:
+        self.sim = sim
+        self.mv_idx = [sim.inputs.index(m) for m in mvs]
+        nu = len(sim.inputs)
+        self.dv_idx = [nu + sim.disturbances.index(d) for d in dvs]
+        self.buf = np.zeros(sim.n_in)
+
+    def outputs(self) -> np.ndarray:
+        return self.sim.output()
+
+    def apply_and_advance(self, u: np.ndarray, d: np.ndarray) -> None:
+        self.buf[:] = 0.0
+        self.buf[self.mv_idx] = u
+        self.buf[self.dv_idx] = d
+        self.sim.update(self.buf)
+
+
+class SessionPlant:
+    """Drive a live model (:class:`~crbridge.adapter.Session` with the ``dynamic`` capability).
+
+    Parameters
+    ----------
+    session
+        An open session at its nominal steady state (``solve()`` is called once more here).
+    outputs, mvs, dvs
+        Variable names read (CVs and other outputs), set by the controller, and stepped.
+
+    Notes
+    -----
+    Values are handled as deviations from the nominal steady state read at construction; the
+    nominal values are kept in :attr:`nominal`. Absolute MV limits are the intersection of the
+    controller's deviation limits around the nominal value and the variable's declared bounds.
+    """
+
+    def __init__(self, session: Session, outputs: Sequence[str], mvs: Sequence[str],
+                 dvs: Sequence[str]) -> None:
+        caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+        if caps is not None and not getattr(caps, "dynamic", False):
+            name = getattr(session.adapter, "name", type(session).__name__)
+            msg = (f"adapter {name!r} does not declare the 'dynamic' capability; a closed-loop run on the "
+                   "model needs Session.start_dynamic/advance")
+            raise CapabilityError(msg, adapter=name, capability="dynamic")
+        self.session = session
+        self.outputs_ = list(outputs)
+        self.mvs = list(mvs)
+        self.dvs = list(dvs)
+        for name in [*self.outputs_, *self.mvs, *self.dvs]:
+            session.variable(name)  # raises UnknownVariableError with close matches
+        info = session.solve()
+        if not getattr(info, "converged", True):
+            from crbridge.errors import ConvergenceError
+
+            msg = (f"the nominal steady state did not converge before the closed-loop run "
+                   f"(residual {getattr(info, 'residual_norm', float('nan')):.3g})")
+            raise ConvergenceError(msg, residual_norm=getattr(info, "residual_norm", float("nan")))
+        self.y0 = session.get_array(self.outputs_)
+        self.u0 = session.get_array(self.mvs)
+        self.d0 = session.get_array(self.dvs) if self.dvs else np.zeros(0)
+        self.nominal = dict(zip(self.outputs_ + self.mvs + self.dvs,
+                                map(float, [*self.y0, *self.u0, *self.d0]), strict=True))
+        self.bounds = {n: (session.variable(n).lower, session.variable(n).upper) for n in self.mvs}
+        self.t = 0.0
+        self.interval = 1.0
+
+    def start(self, interval: float) -> None:
+        """Begin the dynamic run at t = 0 with control interval ``interval`` (time unit)."""
+        self.interval = float(interval)
+        self.t = 0.0
+        self.session.start_dynamic(0.0)
+
+    def outputs(self) -> np.ndarray:
+        return self.session.get_array(self.outputs_) - self.y0
+
+    def apply_and_advance(self, u: np.ndarray, d: np.ndarray) -> None:
+        names = self.mvs + self.dvs
+        vals = np.concatenate([self.u0 + u, self.d0 + d])
+        self.session.set_array(names, vals)
+        self.t += self.interval
+        self.session.advance(self.t)
+
+
+# --------------------------------------------------------------------------------------------------
+# the closed loop
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class ClosedLoopResult:
+    """Time series of one closed-loop run and its metrics.
+
+    Attributes
+    ----------
+    time
+        Sample times (plant time unit), shape (n,).
+    y
+        Outputs as deviations from nominal, shape (n, len(outputs)).
+    sp
+        Set points of the controlled outputs (deviations), shape (n, len(cvs)).
+    u
+        MVs (deviations), shape (n, len(mvs)); ``u[k]`` is held over ``[t_k, t_k+1)``.
+    d
+        Disturbances (deviations), shape (n, len(dvs)).
+    saturated
+        Boolean flags, shape (n, len(mvs)): MV at a limit at sample k.
+    outputs, cvs, mvs, dvs
+        Labels.
+    controller
+        The :class:`DecentralizedPI` used (its limits are the deviation limits drawn in plots).
+    scenario
+        The :class:`Scenario` run.
+    source
+        ``"linear"`` or a description of the session (e.g. ``"session:fmu"``).
+    nominal
+        Nominal values of every signal (zero for a linear plant), for absolute values.
+    time_unit
+        The plant's time unit.
+    abs_limits
+        Absolute MV limits (nominal + deviation limits intersected with declared bounds).
+    """
+
+    time: np.ndarray
+    y: np.ndarray
+    sp: np.ndarray
+    u: np.ndarray
+    d: np.ndarray
+    saturated: np.ndarray
+    outputs: list[str]
+    cvs: list[str]
+    mvs: list[str]
+    dvs: list[str]
+    controller: DecentralizedPI
+    scenario: Scenario
+    source: str = "linear"
+    nominal: dict[str, float] = field(default_factory=dict)
+    time_unit: str = "min"
+    abs_limits: dict[str, tuple[float, float]] = field(default_factory=dict)
+    reference: dict[str, float] = field(default_factory=dict)
+
+    def to_pandas(self, absolute: bool = False) -> pd.DataFrame:
+        """Time series as a DataFrame.
+
+        Parameters
+        ----------
+        absolute
+            Add the nominal values (a session run) instead of returning deviations.
+
+        Returns
+        -------
+        pandas.DataFrame
+            Index ``time``; MultiIndex columns ``(signal, variable)`` with signals ``"y"`` (outputs),
+            ``"sp"`` (set points), ``"u"`` (MVs), ``"d"`` (disturbances), ``"sat"`` (saturation flags).
+        """
+        def off(names: list[str]) -> np.ndarray:
+            if not absolute:
+                return np.zeros(len(names))
+            return np.array([self.nominal.get(n, 0.0) for n in names])
+
+        parts = {
+            "y": pd.DataFrame(self.y + off(self.outputs), columns=self.outputs),
+            "sp": pd.DataFrame(self.sp + off(self.cvs), columns=self.cvs),
+            "u": pd.DataFrame(self.u + off(self.mvs), columns=self.mvs),
+            "d": pd.DataFrame(self.d + off(self.dvs), columns=self.dvs),
+            "sat": pd.DataFrame(self.saturated, columns=self.mvs),
+        }
+        df = pd.concat(parts, axis=1, names=["signal", "variable"])
+        df.index = pd.Index(self.time, name="time")
+        return df
+
+    def metrics_table(self, band_rel: float = 0.05, band_abs: float | Mapping[str, float] | None = None,
+                      ) -> pd.DataFrame:
+        """Per-loop metrics (see :func:`closed_loop_metrics`)."""
+        return closed_loop_metrics(self, band_rel=band_rel, band_abs=band_abs)
+
+    @property
+    def metrics(self) -> pd.DataFrame:
+        """Per-loop metrics with the default band (5 % of the reference change)."""
+        return self.metrics_table()
+
+    def plot(self, **kwargs: Any) -> Any:
+        """Plot outputs above and MVs below (:func:`crbridge.plots_verify.plot_closed_loop`)."""
+        from crbridge.plots_verify import plot_closed_loop
+
+        return plot_closed_loop(self, **kwargs)
+
+
+def closed_loop_metrics(result: ClosedLoopResult, band_rel: float = 0.05,
+                        band_abs: float | Mapping[str, float] | None = None) -> pd.DataFrame:
+    """Settling time, IAE, peak deviation and time saturated, per loop.
+
+    Parameters
+    ----------
+    result
+        A :class:`ClosedLoopResult`.
+    band_rel
+        Settling band as a fraction of the loop's reference change: the set-point step, or when
+        the set point does not move, the open-loop steady-state effect of the disturbance on that
+        CV (``result.reference``) or, when that is not known, the peak deviation of the run.
+    band_abs
+        Absolute band in CV units (one number, or ``{cv: band}``); overrides ``band_rel``.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index loop ``"cv-mv"``; columns ``cv``, ``mv``, ``settling_time`` (time after the step
+        when the CV last enters the band and stays; ``inf`` if it has not by the end),
+        ``settled`` (bool), ``band`` (CV units), ``IAE`` (CV units x time), ``peak_deviation``
+        (largest ``|SP - y|`` after the step), ``final_error`` (SP - y at the end),
+        ``time_saturated`` (time the loop's MV spent at a limit), ``fraction_saturated``,
+        ``u_min``, ``u_max`` (MV deviation extremes).
+    """
+    t = result.time
+    t0 = result.scenario.t_step
+    after = t >= t0 - 1e-12
+    dt = np.diff(t, append=t[-1] + (t[-1] - t[-2] if len(t) > 1 else 0.0))
+    rows = {}
+    for c, lp in enumerate(result.controller.loops):
+        i = result.outputs.index(lp.cv)
+        j = result.mvs.index(lp.mv)
+        err = result.sp[:, c] - result.y[:, i]
+        abs_err = np.abs(err)
+        sp_step = abs(result.scenario.setpoints.get(lp.cv, 0.0))
+        peak = float(abs_err[after].max()) if after.any() else 0.0
+        if band_abs is not None:
+            band = float(band_abs[lp.cv]) if isinstance(band_abs, Mapping) else float(band_abs)
+        else:
+            ref = sp_step or abs(result.reference.get(lp.cv, 0.0)) or peak
+            band = band_rel * ref
+        outside = np.nonzero(after & (abs_err > band))[0]
+        if outside.size == 0:
+            ts, settled = 0.0, True
+        elif outside[-1] == len(t) - 1:
+            ts, settled = math.inf, False
+        else:
+            ts, settled = float(t[outside[-1] + 1] - t0), True
+        sat = result.saturated[:, j]
+        iae = float(np.trapezoid(abs_err[after], t[after])) if after.sum() > 1 else 0.0
+        rows[lp.name] = {
+            "cv": lp.cv,
+            "mv": lp.mv,
+            "settling_time": ts,
+            "settled": settled,
+            "band": band,
+            "IAE": iae,
+            "peak_deviation": peak,
+            "final_error": float(err[-1]),
+            "time_saturated": float((dt * sat).sum()),
+            "fraction_saturated": float((dt * sat).sum() / max(t[-1] - t[0] + dt[-1], 1e-300)),
+            "u_min": float(result.u[:, j].min()),
+            "u_max": float(result.u[:, j].max()),
+        }
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+def _check_names(kind: str, names: Sequence[str], allowed: Sequence[str], where: str) -> None:
+    for n in names:
+        if n not in allowed:
+            from crbridge.errors import close_matches
+
+            m = close_matches(n, allowed)
+            hint = f"; did you mean {', '.join(map(repr, m))}?" if m else ""
+            msg = f"{kind} {n!r} is not one of the {where} {list(allowed)}{hint}"
+            raise UnknownVariableError(msg, variable=n, matches=m)
+
+
+def run_closed_loop(plant: Any, controller: DecentralizedPI, scenario: Scenario, *, dt: float,
+                    outputs: list[str], dvs: list[str]) -> tuple[np.ndarray, ...]:
+    """Run the PI law against ``plant`` (an object with ``outputs()`` and ``apply_and_advance(u, d)``).
+
+    Parameters
+    ----------
+    plant
+        The plant runner (linear or session).
+    controller
+        Controllers and limits.
+    scenario
+        Steps and run length.
+    dt
+        Sample step / control interval (plant time unit).
+    outputs
+        Names of the plant outputs returned by ``plant.outputs()``.
+    dvs
+        Disturbance names in the order passed to the plant.
+
+    Returns
+    -------
+    tuple
+        ``(time, y, sp, u, d, saturated)`` arrays as in :class:`ClosedLoopResult`.
+    """
+    n = math.ceil(scenario.t_end / dt - 1e-9) + 1
+    time = np.arange(n) * dt
+    k_step = math.ceil(scenario.t_step / dt - 1e-9)
+    cv_idx = [outputs.index(c) for c in controller.cvs]
+    sp_step = np.array([scenario.setpoints.get(c, 0.0) for c in controller.cvs])
+    d_step = np.array([scenario.disturbances.get(v, 0.0) for v in dvs])
+    ny, nu, nd = len(outputs), len(controller.loops), len(dvs)
+    Y = np.empty((n, ny))
+    SP = np.zeros((n, nu))
+    U = np.empty((n, nu))
+    D = np.zeros((n, nd))
+    S = np.zeros((n, nu), dtype=bool)
+    SP[k_step:] = sp_step
+    D[k_step:] = d_step
+    pi = _PIState(controller, dt)
+    for k in range(n):
+        y = plant.outputs()
+        if not np.all(np.isfinite(y)):
+            from crbridge.errors import ModelError
+
+            bad = dict(zip(outputs, y.tolist(), strict=True))
+            msg = f"closed loop: the plant returned non-finite outputs at t = {time[k]:g}: {bad}"
+            raise ModelError(msg, time=float(time[k]))
+        Y[k] = y
+        u, sat = pi.step(SP[k] - y[cv_idx])
+        U[k] = u
+        S[k] = sat
+        if k < n - 1:
+            plant.apply_and_advance(u, D[k])
+    return time, Y, SP, U, D, S
+
+
+def simulate_linear(P: Any, controller: DecentralizedPI, scenario: Scenario, *, Pd: Any | None = None,
+                    dt: float | None = None) -> ClosedLoopResult:
+    """Closed-loop response of a linear plant with exact dead times under decentralized PI control.
+
+    Parameters
+    ----------
+    P
+        Plant transfer matrix (outputs x MVs), :class:`crbridge.lti.TransferMatrix`.
+    controller
+        The PI loops and MV limits (deviations, plant units).
+    scenario
+        Set-point and disturbance steps, run length.
+    Pd
+        Disturbance transfer matrix (outputs x DVs); needed when the scenario steps a disturbance.
+    dt
+        Sample step (plant time unit); default :func:`default_step`.
+
+    Returns
+    -------
+    ClosedLoopResult
+        ``source="linear"``; ``reference`` holds the open-loop steady-state effect of the
+        disturbance step on each output (``Pd(0) d``), used for the relative settling band.
+    """
+    h = dt if dt is not None else default_step(P, Pd, scenario.t_end)
+    sim = LinearPlantSimulator(P, h, Pd)
+    _check_names("CV", controller.cvs, sim.outputs, "plant outputs")
+    _check_names("MV", controller.mvs, sim.inputs, "plant inputs")
+    _check_names("set-point CV", list(scenario.setpoints), controller.cvs, "controlled outputs")
+    if scenario.disturbances and Pd is None:
+        msg = (f"scenario {scenario.name!r} steps disturbances {list(scenario.disturbances)} "
+               "but no Pd was given")
+        raise ValidationError(msg, key="Pd", value=None, expected="a disturbance TransferMatrix")
+    _check_names("disturbance", list(scenario.disturbances), sim.disturbances, "plant disturbances")
+    dvs = list(sim.disturbances)
+    sim.reset(int(scenario.t_end / h) + 2)
+    runner = _LinearRunner(sim, controller.mvs, dvs)
+    time, Y, SP, U, D, S = run_closed_loop(runner, controller, scenario, dt=h, outputs=sim.outputs, dvs=dvs)
+    reference: dict[str, float] = {}
+    if Pd is not None and scenario.disturbances:
+        G = _gains(Pd)
+        dvec = np.array([scenario.disturbances.get(v, 0.0) for v in dvs])
+        reference = dict(zip(sim.outputs, map(float, G @ dvec), strict=True))
+    limits = {lp.mv: (lp.lower, lp.upper) for lp in controller.loops}
+    return ClosedLoopResult(time, Y, SP, U, D, S, list(sim.outputs), controller.cvs, controller.mvs, dvs,
+                            controller, scenario, "linear", {}, sim.time_unit, limits, reference)
+
+
+def _gains(model: Any) -> np.ndarray:
+    """Steady-state gains of a transfer matrix (value of each element at s = 0)."""
+    rows = []
+    for row in model.elements:
+        vals = []
+        for el in row:
+            num, den = el.tf()
+            num = np.atleast_1d(np.asarray(num, float))
+            den = np.atleast_1d(np.asarray(den, float))
+            if den[-1] == 0:
+                msg = "an element has a pole at s = 0 (integrator): no steady-state gain"
+                raise AnalysisError(msg)
+            vals.append(num[-1] / den[-1])
+        rows.append(vals)
+    return np.array(rows, dtype=float)
+
+
+def simulate_session(session: Session, controller: DecentralizedPI, scenario: Scenario, *,
+                     interval: float, outputs: Sequence[str] | None = None,
+                     dvs: Sequence[str] | None = None) -> ClosedLoopResult:
+    """Closed-loop response of a live model (FMU co-simulation, Python ODE) under decentralized PI.
+
+    Parameters
+    ----------
+    session
+        An open :class:`~crbridge.adapter.Session` with the ``dynamic`` capability, at (or able
+        to solve to) its nominal steady state.
+    controller
+        PI loops; names are the session's variable names; ``Kc`` in model units.
+    scenario
+        Steps (deviations in model units) and run length (model time unit).
+    interval
+        Control interval (model time unit): the PI law runs at this interval, the MVs are held
+        and the model is advanced between.
+    outputs
+        Outputs recorded (default: the CVs).
+    dvs
+        Disturbance inputs (default: those stepped by the scenario).
+
+    Returns
+    -------
+    ClosedLoopResult
+        Deviations from the nominal state; ``nominal`` holds the absolute nominal values and
+        ``abs_limits`` the absolute MV limits (deviation limits around nominal intersected with the
+        variables' declared bounds).
+    """
+    if not (math.isfinite(interval) and interval > 0):
+        msg = f"control interval must be > 0, got {interval!r}"
+        raise ValidationError(msg, key="interval", value=interval, expected="> 0")
+    outs = list(outputs) if outputs is not None else list(controller.cvs)
+    for c in controller.cvs:
+        if c not in outs:
+            outs.append(c)
+    dv_list = list(dvs) if dvs is not None else list(scenario.disturbances)
+    _check_names("set-point CV", list(scenario.setpoints), controller.cvs, "controlled outputs")
+    _check_names("disturbance", list(scenario.disturbances), dv_list, "disturbances")
+    plant = SessionPlant(session, outs, controller.mvs, dv_list)
+    # intersect the deviation limits with the declared bounds of each MV
+    loops = []
+    abs_limits = {}
+    for lp, u0 in zip(controller.loops, plant.u0, strict=True):
+        blo, bhi = plant.bounds[lp.mv]
+        lo = max(lp.lower, blo - u0)
+        hi = min(lp.upper, bhi - u0)
+        loops.append(PILoop(lp.cv, lp.mv, lp.Kc, lp.tau_i, min(lo, 0.0), max(hi, 0.0)))
+        abs_limits[lp.mv] = (u0 + loops[-1].lower, u0 + loops[-1].upper)
+    ctrl = DecentralizedPI(tuple(loops), controller.anti_windup, controller.tracking_time)
+    plant.start(interval)
+    time, Y, SP, U, D, S = run_closed_loop(plant, ctrl, scenario, dt=interval, outputs=outs, dvs=dv_list)
+    adapter = getattr(getattr(session, "adapter", None), "name", type(session).__name__)
+    return ClosedLoopResult(time, Y, SP, U, D, S, outs, ctrl.cvs, ctrl.mvs, dv_list, ctrl, scenario,
+                            f"session:{adapter}", plant.nominal, getattr(session, "time_unit", "min"),
+                            abs_limits, {})
