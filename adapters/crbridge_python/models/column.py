@@ -1,0 +1,212 @@
+"""Binary distillation column with N trays (docs/models.md section 3).
+
+Constant relative volatility, constant molar overflow, saturated-liquid feed on tray NF, total
+condenser and partial reboiler with perfect level control (LV configuration: D = V - L,
+B = L_1 - V), trays numbered from the **bottom** (1) to the top (N), liquid leaving each tray
+over a Francis weir (METHODS.md section 5). Time in minutes, flows in kmol/min::
+
+    y(x)      = alpha x / (1 + (alpha - 1) x)
+    h_ow,i    = max(M_i / (rho A_c) - h_w, 0)                      (m)
+    L_i       = rho 111 l_w h_ow,i^1.5                             (kmol/min)
+    dM_i/dt   = L_{i+1} - L_i + F [i = NF]                          (L_{N+1} = L, x_{N+1} = xD)
+    dx_i/dt   = (L_{i+1} x_{i+1} + V y_{i-1} - L_i x_i - V y(x_i) + F zF [i = NF] - x_i dM_i/dt) / M_i
+    dxD/dt    = V (y(x_N) - xD) / M_D
+    dxB/dt    = (L_1 x_1 - V y(xB) - B xB) / M_B                    (y_0 = y(xB))
+
+State vector order: ``xB, x[1..N], xD, M[1..N]``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from crbridge_python.model import ODEModel, var
+
+__all__ = ["Column", "weir_holdup"]
+
+_FRANCIS = 111.0  # Francis weir constant for L in m3/min, l_w and h_ow in m (METHODS.md section 5)
+
+
+def weir_holdup(
+    liquid_flow_kmol_per_min: float | np.ndarray,
+    *,
+    rho: float = 40.0,
+    diameter_m: float = 1.0,
+    weir_length_m: float = 0.65,
+    weir_height_m: float = 0.0508,
+) -> float | np.ndarray:
+    """Tray molar holdup (kmol) that lets ``liquid_flow`` (kmol/min) over the Francis weir.
+
+    ``M = rho A_c (h_w + (L / (rho 111 l_w))^(2/3))`` (inverse of the column's weir equation).
+    """
+    area = math.pi * diameter_m**2 / 4.0
+    flow = np.asarray(liquid_flow_kmol_per_min, dtype=float)
+    h_ow = (flow / (rho * _FRANCIS * weir_length_m)) ** (2.0 / 3.0)
+    return rho * area * (weir_height_m + h_ow)
+
+
+class Column(ODEModel):
+    """Binary LV distillation column with Francis-weir tray hydraulics (docs/models.md section 3).
+
+    Parameters (constructor keywords, instance attributes)
+    -------------------------------------------------------
+    N : int
+        Number of trays (default 20; fixes the state dimension, so not tunable after opening).
+    NF : int
+        Feed tray counted from the bottom (default 10; not tunable).
+    alpha : float
+        Relative volatility (default 2.0).
+    rho : float
+        Molar liquid density, kmol/m3 (default 40).
+    D_c, l_w, h_w : float
+        Column diameter, weir length, weir height, m (defaults 1.0, 0.65, 0.0508).
+    M_D, M_B : float
+        Condenser and reboiler holdups, kmol (default 5 each).
+    """
+
+    inputs = (
+        var("L", "kmol/min", 2.0, 0.0, 4.0, "reflux (MV, mid-range: allowed change 2.0)"),
+        var("V", "kmol/min", 2.5, 0.0, 5.0, "boilup (MV, mid-range: allowed change 2.5)"),
+        var("F", "kmol/min", 1.0, 0.0, 2.0, "feed rate (DV, +-0.2)"),
+        var("zF", "", 0.5, 0.0, 1.0, "feed composition, mole fraction of light key (DV, +-0.05)"),
+    )
+    parameters = (
+        var("N", "", 20, 2, 500, "number of trays", tunable=False),
+        var("NF", "", 10, 1, 500, "feed tray, counted from the bottom", tunable=False),
+        var("alpha", "", 2.0, 1.0, 100.0, "relative volatility"),
+        var("rho", "kmol/m3", 40.0, 0.0, description="molar liquid density"),
+        var("D_c", "m", 1.0, 0.0, description="column diameter"),
+        var("l_w", "m", 0.65, 0.0, description="weir length"),
+        var("h_w", "m", 0.0508, 0.0, description="weir height"),
+        var("M_D", "kmol", 5.0, 0.0, description="condenser holdup"),
+        var("M_B", "kmol", 5.0, 0.0, description="reboiler holdup"),
+    )
+
+    N: int
+    NF: int
+    alpha: float
+    rho: float
+    D_c: float
+    l_w: float
+    h_w: float
+    M_D: float
+    M_B: float
+
+    def __init__(self, **parameters: Any) -> None:
+        super().__init__(**parameters)
+        from crbridge.errors import ValidationError
+
+        if int(self.N) != self.N or self.N < 2:
+            msg = f"number of trays N must be an integer >= 2, got {self.N!r}"
+            raise ValidationError(msg, key="N", value=self.N)
+        if int(self.NF) != self.NF or not 1 <= self.NF <= self.N:
+            msg = f"feed tray NF must be an integer in 1..N = 1..{self.N}, got {self.NF!r}"
+            raise ValidationError(msg, key="NF", value=self.NF)
+        self.N, self.NF = int(self.N), int(self.NF)
+        n = self.N
+        # initial guess: flows of the nominal inputs, linear composition profile
+        L0, F0 = 2.0, 1.0
+        flows = np.where(np.arange(1, n + 1) <= self.NF, L0 + F0, L0)
+        m0 = self._holdup_for(flows)
+        x0 = np.linspace(0.03, 0.97, n)
+        trays = range(1, n + 1)
+        self.states = (
+            var("xB", "", 0.01, 0.0, 1.0, "reboiler liquid mole fraction"),
+            *(
+                var(f"x[{i}]", "", float(x0[i - 1]), 0.0, 1.0, f"liquid mole fraction, tray {i}")
+                for i in trays
+            ),
+            var("xD", "", 0.99, 0.0, 1.0, "condenser (distillate) mole fraction"),
+            *(var(f"M[{i}]", "kmol", float(m0[i - 1]), 0.0, description=f"holdup, tray {i}") for i in trays),
+        )
+        self.outputs = (
+            var("xD_out", "", description="distillate composition (CV)"),
+            var("xB_out", "", description="bottoms composition (CV)"),
+            var("D", "kmol/min", description="distillate flow V - L"),
+            var("B", "kmol/min", description="bottoms flow L_1 - V"),
+            *(var(f"Mvol[{i}]", "m3", description=f"liquid volume on tray {i}") for i in trays),
+            *(var(f"Lvol[{i}]", "m3/min", description=f"liquid flow leaving tray {i}") for i in trays),
+        )
+
+    def _holdup_for(self, flows: np.ndarray) -> np.ndarray:
+        return np.asarray(
+            weir_holdup(
+                flows, rho=self.rho, diameter_m=self.D_c, weir_length_m=self.l_w, weir_height_m=self.h_w
+            )
+        )
+
+    @property
+    def area(self) -> float:
+        """Column cross-section A_c = pi D_c^2 / 4, m2."""
+        return math.pi * self.D_c**2 / 4.0
+
+    def liquid_flows(self, M: np.ndarray) -> np.ndarray:
+        """Francis-weir liquid flows leaving the trays, kmol/min, for holdups ``M`` (kmol)."""
+        how = np.maximum(M / (self.rho * self.area) - self.h_w, 0.0)
+        return self.rho * _FRANCIS * self.l_w * how**1.5
+
+    def f(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Time derivatives per minute in state order ``xB, x[1..N], xD, M[1..N]``."""
+        n, nf, a = self.N, self.NF, self.alpha
+        L, V, F, zF = u[0], u[1], u[2], u[3]
+        xB = z[0]
+        x = z[1 : n + 1]
+        xD = z[n + 1]
+        M = z[n + 2 :]
+        Li = self.liquid_flows(M)
+        yx = a * x / (1.0 + (a - 1.0) * x)
+        yB = a * xB / (1.0 + (a - 1.0) * xB)
+        L_in = np.empty(n)
+        L_in[:-1] = Li[1:]
+        L_in[-1] = L
+        x_in = np.empty(n)
+        x_in[:-1] = x[1:]
+        x_in[-1] = xD
+        y_below = np.empty(n)
+        y_below[0] = yB
+        y_below[1:] = yx[:-1]
+        dM = L_in - Li
+        dM[nf - 1] += F
+        dMx = L_in * x_in + V * y_below - Li * x - V * yx
+        dMx[nf - 1] += F * zF
+        out = np.empty(2 * n + 2)
+        out[0] = (Li[0] * x[0] - V * yB - (Li[0] - V) * xB) / self.M_B
+        out[1 : n + 1] = (dMx - x * dM) / M
+        out[n + 1] = V * (yx[-1] - xD) / self.M_D
+        out[n + 2 :] = dM
+        return out
+
+    def g(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Outputs ``[xD_out, xB_out, D, B, Mvol[1..N] (m3), Lvol[1..N] (m3/min)]``."""
+        n = self.N
+        M = z[n + 2 :]
+        Li = self.liquid_flows(M)
+        return np.concatenate(([z[n + 1], z[0], u[1] - u[0], Li[0] - u[1]], M / self.rho, Li / self.rho))
+
+    def holdups(self, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> dict[str, Any]:
+        """One :class:`~crbridge.holdups.ColumnHoldup` "column" (m3, m3/min, m), trays bottom to top."""
+        from crbridge.holdups import ColumnHoldup
+
+        n = self.N
+        M = x[n + 2 :]
+        Li = self.liquid_flows(M)
+        L, V = float(u[0]), float(u[1])
+        D = V - L
+        return {
+            "column": ColumnHoldup(
+                tray_holdup_m3=(M / self.rho).tolist(),
+                tray_liquid_flow_m3_per_min=(Li / self.rho).tolist(),
+                diameter_m=self.D_c,
+                weir_length_m=self.l_w,
+                weir_height_m=self.h_w,
+                n_trays=n,
+                feed_tray=self.NF,
+                condenser_holdup_m3=self.M_D / self.rho,
+                reboiler_holdup_m3=self.M_B / self.rho,
+                condenser_flow_m3_per_min=(L + D) / self.rho if L + D > 0 else None,
+                reboiler_flow_m3_per_min=float(Li[0]) / self.rho if Li[0] > 0 else None,
+            )
+        }
