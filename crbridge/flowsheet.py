@@ -1,0 +1,576 @@
+"""Recombine component-part models by the plant topology into P(s), Pd(s) (METHODS.md section 6).
+
+A :class:`Flowsheet` holds named parts (any :class:`~crbridge.lti.FrequencyModel`, usually a
+:class:`~crbridge.lti.TransferMatrix` from :func:`crbridge.parts.part_model`), connections from a
+part output to a part input with a gain (``Q_RL = -Q_CH`` is a connection with gain -1), and the
+external manipulated variables (MVs), disturbances (DVs) and controlled outputs (CVs).
+
+:meth:`Flowsheet.plant` returns ``(P, Pd)``, two :class:`~crbridge.lti.FrequencyModel` objects that
+evaluate at any complex frequencies by solving the interconnection
+
+    z = G_int(s) z + G_ext(s) u_ext   ->   z = (I - G_int(s))^-1 G_ext(s) u_ext
+
+for all frequencies at once (a batched ``numpy.linalg`` solve), where z stacks every part output.
+Series connections, recycles and two-way heat integration are all handled by the same solve; delays
+stay exact because each part evaluates ``exp(-s theta)`` directly.
+
+Naming: a part variable is ``"part.variable"``. An external input or output may be given by its bare
+name when that is unambiguous: a bare external input feeds every *unconnected* part input of that
+name; a bare output must name exactly one part output.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from crbridge.errors import FlowsheetError, close_matches
+from crbridge.lti import FrequencyModel, TransferMatrix
+
+__all__ = ["Connection", "Flowsheet", "FlowsheetPlant"]
+
+#: Interconnections whose 1-norm condition number exceeds this at some frequency are reported as
+#: singular (no silent regularisation).
+SINGULAR_COND: float = 1e12
+
+
+@dataclass(frozen=True)
+class Connection:
+    """One connection: ``target = gain * source`` (METHODS.md section 6).
+
+    Attributes
+    ----------
+    source
+        ``"part.output"`` that drives the connection.
+    target
+        ``"part.input"`` that receives it (several connections into one input add up).
+    gain
+        Multiplier, dimensionless or in target units per source unit (e.g. -1 for ``Q_RL = -Q_CH``).
+    """
+
+    source: str
+    target: str
+    gain: float = 1.0
+
+
+def _as_connection(item: Connection | Sequence[Any] | Mapping[str, Any]) -> Connection:
+    if isinstance(item, Connection):
+        return item
+    if isinstance(item, Mapping):
+        try:
+            src, dst = item["from"], item["to"]
+        except KeyError as exc:
+            msg = (
+                "a connection given as a dict needs keys 'from' and 'to' (and optional 'gain'); "
+                f"got {dict(item)!r}"
+            )
+            raise FlowsheetError(msg, key=str(exc.args[0]), value=dict(item)) from None
+        gain = item.get("gain", 1.0)
+    elif isinstance(item, Sequence) and not isinstance(item, str) and len(item) in (2, 3):
+        src, dst = item[0], item[1]
+        gain = item[2] if len(item) == 3 else 1.0
+    else:
+        msg = f"a connection must be [from, to] or [from, to, gain] or a Connection; got {item!r}"
+        raise FlowsheetError(msg, value=item)
+    if isinstance(gain, str) and gain.strip() in ("+", "-"):
+        gain = 1.0 if gain.strip() == "+" else -1.0
+    try:
+        g = float(gain)
+    except (TypeError, ValueError):
+        g = math.nan
+    if not math.isfinite(g):
+        msg = f"connection {src!r} -> {dst!r}: gain must be a finite number or '+'/'-', got {gain!r}"
+        raise FlowsheetError(msg, key="gain", value=gain)
+    return Connection(str(src), str(dst), g)
+
+
+class _Structure:
+    """Frozen interconnection data: index maps and constant selection matrices."""
+
+    def __init__(self, fs: Flowsheet) -> None:
+        parts = fs.parts
+        if not parts:
+            msg = "the flowsheet has no parts"
+            raise FlowsheetError(msg)
+        units = {name: getattr(p, "time_unit", "min") for name, p in parts.items()}
+        if len(set(units.values())) > 1:
+            msg = f"all parts must share one time unit; got {units}"
+            raise FlowsheetError(msg, value=units)
+        self.time_unit = next(iter(units.values()))
+        self.part_names = list(parts)
+        self.models = [parts[n] for n in self.part_names]
+        # z: every part output
+        self.z_names: list[str] = []
+        self.z_slices: list[slice] = []
+        for name, model in zip(self.part_names, self.models, strict=True):
+            start = len(self.z_names)
+            self.z_names.extend(f"{name}.{o}" for o in model.outputs)
+            self.z_slices.append(slice(start, len(self.z_names)))
+        z_index = {z: i for i, z in enumerate(self.z_names)}
+        in_names = [f"{n}.{i}" for n, m in zip(self.part_names, self.models, strict=True) for i in m.inputs]
+        in_index = {v: k for k, v in enumerate(in_names)}
+
+        # connections -> C (n_in, nz)
+        n_in, nz = len(in_names), len(self.z_names)
+        conn = np.zeros((n_in, nz))
+        connected: set[str] = set()
+        for c in fs.connections:
+            src = fs._resolve_output(c.source, what=f"connection source {c.source!r}")
+            dst = fs._resolve_input(c.target, what=f"connection target {c.target!r}")
+            conn[in_index[dst], z_index[src]] += c.gain
+            connected.add(dst)
+
+        # external inputs -> E (n_in, n_ext)
+        self.mvs = list(fs.mvs)
+        self.dvs = list(fs.dvs)
+        ext = self.mvs + self.dvs
+        dup = sorted({e for e in ext if ext.count(e) > 1})
+        if dup:
+            msg = f"external inputs listed more than once (MVs and DVs together): {dup}"
+            raise FlowsheetError(msg, variable=dup[0])
+        sel = np.zeros((n_in, len(ext)))
+        fed: set[str] = set()
+        for j, name in enumerate(ext):
+            targets = fs._resolve_external(name, connected)
+            for t in targets:
+                sel[in_index[t], j] = 1.0
+                fed.add(t)
+        missing = [v for v in in_names if v not in connected and v not in fed]
+        if missing:
+            msg = (
+                f"part input(s) {missing} are neither connected to a part output nor listed as an MV or DV; "
+                "connect them or add them to mvs/dvs"
+            )
+            raise FlowsheetError(msg, variable=missing[0], unconnected=missing)
+
+        # outputs
+        if not fs.outputs:
+            msg = "the flowsheet lists no outputs (CVs)"
+            raise FlowsheetError(msg)
+        self.outputs = list(fs.outputs)
+        self.out_rows = np.array(
+            [z_index[fs._resolve_output(o, what=f"output {o!r}")] for o in self.outputs], dtype=int
+        )
+        if len(set(self.out_rows.tolist())) != len(self.outputs):
+            msg = f"outputs name the same part output more than once: {self.outputs}"
+            raise FlowsheetError(msg, value=self.outputs)
+
+        # per-part slices of C and E
+        self.conn_blocks: list[np.ndarray] = []
+        self.ext_blocks: list[np.ndarray] = []
+        k = 0
+        for model in self.models:
+            nu = len(model.inputs)
+            self.conn_blocks.append(conn[k : k + nu])
+            self.ext_blocks.append(sel[k : k + nu])
+            k += nu
+        self.has_loops = bool(np.any(conn))
+        self.n_ext = len(ext)
+        self._cache_key: bytes | None = None
+        self._cache_val: np.ndarray | None = None
+
+    def solve(self, s: np.ndarray) -> np.ndarray:
+        """Responses of the selected outputs to every external input: (n_s, n_out, n_ext), complex."""
+        s = np.atleast_1d(np.asarray(s, dtype=complex)).ravel()
+        key = s.tobytes()
+        if self._cache_key == key and self._cache_val is not None:
+            return self._cache_val
+        nf, nz = s.size, len(self.z_names)
+        g_int = np.zeros((nf, nz, nz), dtype=complex)
+        g_ext = np.zeros((nf, nz, self.n_ext), dtype=complex)
+        for model, rows, cb, eb in zip(
+            self.models, self.z_slices, self.conn_blocks, self.ext_blocks, strict=True
+        ):
+            gp = np.asarray(model.evaluate(s), dtype=complex)
+            if gp.shape != (nf, rows.stop - rows.start, cb.shape[0]):
+                msg = (
+                    f"part evaluate() returned shape {gp.shape}, expected "
+                    f"{(nf, rows.stop - rows.start, cb.shape[0])}"
+                )
+                raise FlowsheetError(msg, value=gp.shape)
+            if self.has_loops:
+                g_int[:, rows, :] = gp @ cb
+            g_ext[:, rows, :] = gp @ eb
+        if self.has_loops:
+            m = np.eye(nz)[None, :, :] - g_int
+            z = self._solve_checked(m, g_ext, s)
+        else:
+            z = g_ext
+        out = z[:, self.out_rows, :]
+        self._cache_key, self._cache_val = key, out
+        return out
+
+    def _solve_checked(self, m: np.ndarray, rhs: np.ndarray, s: np.ndarray) -> np.ndarray:
+        bad: np.ndarray
+        try:
+            inv = np.linalg.inv(m)
+        except np.linalg.LinAlgError:
+            inv = None
+        if inv is not None:
+            norm_m = np.abs(m).sum(axis=1).max(axis=1)
+            norm_inv = np.abs(inv).sum(axis=1).max(axis=1)
+            cond = norm_m * norm_inv
+            bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
+            if not np.any(bad):
+                return inv @ rhs
+        else:
+            cond = np.array([np.linalg.cond(mk, 1) if np.all(np.isfinite(mk)) else np.inf for mk in m])
+            bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
+        k = int(np.flatnonzero(bad)[0])
+        sk = complex(s[k])
+        where = f"omega = {sk.imag:.6g} rad/{self.time_unit}" if sk.real == 0 else f"s = {sk:.6g}"
+        msg = (
+            f"the interconnection I - G_int is singular at {where} (condition number {cond[k]:.3g}; "
+            f"{int(bad.sum())} of {s.size} frequencies affected): a loop of connections has unit gain there"
+        )
+        raise FlowsheetError(msg, s=sk, cond=float(cond[k]), n_singular=int(bad.sum()))
+
+
+class FlowsheetPlant(FrequencyModel):
+    """P(s) or Pd(s) of a :class:`Flowsheet`, evaluated by solving the interconnection (section 6).
+
+    Created by :meth:`Flowsheet.plant`; do not build directly. ``evaluate(s)`` returns a complex array
+    of shape ``(len(s), n_outputs, n_inputs)``; with ``scale`` each column is multiplied by the
+    input's allowed change (METHODS.md section 2).
+    """
+
+    def __init__(
+        self, structure: _Structure, columns: Sequence[int], inputs: Sequence[str], scale: np.ndarray | None
+    ) -> None:
+        self._structure = structure
+        self._columns = np.asarray(columns, dtype=int)
+        self._scale = None if scale is None else np.asarray(scale, dtype=float)
+        self.inputs = list(inputs)
+        self.outputs = list(structure.outputs)
+        self.time_unit = structure.time_unit
+
+    @property
+    def is_scaled(self) -> bool:
+        """Whether the columns are multiplied by the inputs' allowed changes."""
+        return self._scale is not None
+
+    def evaluate(self, s: Any) -> np.ndarray:
+        """Complex responses at the complex frequencies ``s`` (1/time unit), shape (n_s, ny, nu).
+
+        Parameters
+        ----------
+        s
+            Scalar or 1-D array of complex frequencies; ``1j * w`` for w in rad/time unit.
+        """
+        full = self._structure.solve(np.asarray(s))
+        out = full[:, :, self._columns]
+        if self._scale is not None:
+            out = out * self._scale[None, None, :]
+        return out
+
+    def __repr__(self) -> str:
+        kind = "scaled" if self.is_scaled else "unscaled"
+        return f"FlowsheetPlant({kind}, outputs={self.outputs}, inputs={self.inputs})"
+
+
+class Flowsheet:
+    """Component parts and their connections (METHODS.md section 6).
+
+    Parameters
+    ----------
+    parts
+        Part name -> model (a :class:`~crbridge.lti.FrequencyModel` with labelled ``inputs`` and
+        ``outputs``; e.g. a :class:`~crbridge.lti.TransferMatrix`). Names may not contain ``"."``.
+    connections
+        Items ``Connection``, ``[from, to]``, ``[from, to, gain]`` or ``{"from", "to", "gain"}``, with
+        ``from = "part.output"`` and ``to = "part.input"``; gain may be ``"-"`` for -1.
+    mvs, dvs
+        External manipulated variables and disturbances: ``"part.input"`` or a bare input name (feeds
+        every unconnected part input of that name).
+    outputs
+        Controlled outputs: ``"part.output"`` or a bare output name that only one part has.
+    ranges
+        Allowed change of each MV/DV (model units), used by ``plant(scaled=True)`` (section 2).
+
+    Raises
+    ------
+    FlowsheetError
+        Duplicate part names or a part without labelled inputs/outputs (topology errors are raised by
+        :meth:`validate` and :meth:`plant`).
+    """
+
+    def __init__(
+        self,
+        parts: Mapping[str, FrequencyModel] | None = None,
+        connections: Iterable[Connection | Sequence[Any] | Mapping[str, Any]] = (),
+        mvs: Sequence[str] = (),
+        dvs: Sequence[str] = (),
+        outputs: Sequence[str] = (),
+        ranges: Mapping[str, float] | None = None,
+    ) -> None:
+        self.parts: dict[str, FrequencyModel] = {}
+        for name, model in (parts or {}).items():
+            self.add_part(name, model)
+        self.connections: list[Connection] = [_as_connection(c) for c in connections]
+        self.mvs = [str(v) for v in mvs]
+        self.dvs = [str(v) for v in dvs]
+        self.outputs = [str(v) for v in outputs]
+        self.ranges: dict[str, float] = {str(k): float(v) for k, v in (ranges or {}).items()}
+
+    # --- building --------------------------------------------------------------------------------
+    def add_part(self, name: str, model: FrequencyModel) -> Flowsheet:
+        """Add a part (returns ``self`` for chaining).
+
+        Parameters
+        ----------
+        name
+            Unique part name without ``"."``.
+        model
+            Any model with ``inputs``, ``outputs`` and ``evaluate(s)``.
+        """
+        name = str(name)
+        if name in self.parts:
+            msg = f"duplicate part name {name!r}; part names must be unique"
+            raise FlowsheetError(msg, part=name)
+        if not name or "." in name:
+            msg = f"part name {name!r} must be non-empty and contain no '.'"
+            raise FlowsheetError(msg, part=name)
+        ins, outs = list(getattr(model, "inputs", None) or []), list(getattr(model, "outputs", None) or [])
+        if not ins or not outs or not callable(getattr(model, "evaluate", None)):
+            msg = (
+                f"part {name!r} must be a FrequencyModel with labelled inputs and outputs "
+                f"(got {type(model).__name__} with inputs={ins}, outputs={outs})"
+            )
+            raise FlowsheetError(msg, part=name)
+        for kind, labels in (("input", ins), ("output", outs)):
+            dup = sorted({x for x in labels if labels.count(x) > 1})
+            if dup:
+                msg = f"part {name!r} has duplicate {kind} names {dup}"
+                raise FlowsheetError(msg, part=name, variable=dup[0])
+        self.parts[name] = model
+        return self
+
+    def connect(self, source: str, target: str, gain: float | str = 1.0) -> Flowsheet:
+        """Connect ``source = "part.output"`` to ``target = "part.input"`` with a gain (returns ``self``).
+
+        Parameters
+        ----------
+        source, target
+            Qualified variable names.
+        gain
+            Multiplier (``-1`` or ``"-"`` for a sign change, e.g. ``Q_RL = -Q_CH``).
+        """
+        self.connections.append(_as_connection((source, target, gain)))
+        return self
+
+    # --- resolution --------------------------------------------------------------------------------
+    def _split(self, name: str, what: str) -> tuple[str, str] | None:
+        if "." not in name:
+            return None
+        part, var = name.split(".", 1)
+        if part not in self.parts:
+            matches = close_matches(part, self.parts)
+            hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+            msg = f"{what}: no part called {part!r}{hint} (parts: {list(self.parts)})"
+            raise FlowsheetError(msg, part=part, variable=name, matches=matches)
+        return part, var
+
+    def _resolve_output(self, name: str, what: str) -> str:
+        split = self._split(name, what)
+        if split is not None:
+            part, var = split
+            outs = list(self.parts[part].outputs)
+            if var not in outs:
+                matches = close_matches(var, outs)
+                hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+                msg = f"{what}: part {part!r} has no output {var!r}{hint} (outputs: {outs})"
+                raise FlowsheetError(msg, part=part, variable=name, matches=matches)
+            return name
+        owners = [p for p, m in self.parts.items() if name in m.outputs]
+        if len(owners) == 1:
+            return f"{owners[0]}.{name}"
+        if owners:
+            msg = f"{what}: several parts have an output {name!r} ({owners}); write it as 'part.{name}'"
+            raise FlowsheetError(msg, variable=name, parts=owners)
+        all_outs = [f"{p}.{o}" for p, m in self.parts.items() for o in m.outputs]
+        matches = close_matches(name, [*all_outs, *(o for m in self.parts.values() for o in m.outputs)])
+        hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+        msg = f"{what}: no part has an output {name!r}{hint} (outputs: {all_outs})"
+        raise FlowsheetError(msg, variable=name, matches=matches)
+
+    def _resolve_input(self, name: str, what: str) -> str:
+        split = self._split(name, what)
+        if split is not None:
+            part, var = split
+            ins = list(self.parts[part].inputs)
+            if var not in ins:
+                matches = close_matches(var, ins)
+                hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+                msg = f"{what}: part {part!r} has no input {var!r}{hint} (inputs: {ins})"
+                raise FlowsheetError(msg, part=part, variable=name, matches=matches)
+            return name
+        owners = [p for p, m in self.parts.items() if name in m.inputs]
+        if len(owners) == 1:
+            return f"{owners[0]}.{name}"
+        all_ins = [f"{p}.{i}" for p, m in self.parts.items() for i in m.inputs]
+        if owners:
+            msg = f"{what}: several parts have an input {name!r} ({owners}); write it as 'part.{name}'"
+            raise FlowsheetError(msg, variable=name, parts=owners)
+        matches = close_matches(name, all_ins)
+        hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+        msg = f"{what}: no part has an input {name!r}{hint} (inputs: {all_ins})"
+        raise FlowsheetError(msg, variable=name, matches=matches)
+
+    def _resolve_external(self, name: str, connected: set[str]) -> list[str]:
+        what = f"external input {name!r}"
+        if "." in name:
+            return [self._resolve_input(name, what)]
+        targets = [f"{p}.{name}" for p, m in self.parts.items() if name in m.inputs]
+        free = [t for t in targets if t not in connected]
+        if free:
+            return free
+        if targets:
+            msg = (
+                f"{what}: every part input of that name ({targets}) is already connected to a part output; "
+                "name the input as 'part.input' to add an external signal to it"
+            )
+            raise FlowsheetError(msg, variable=name)
+        all_ins = [f"{p}.{i}" for p, m in self.parts.items() for i in m.inputs]
+        matches = close_matches(name, [*all_ins, *(i for m in self.parts.values() for i in m.inputs)])
+        hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+        msg = f"{what}: no part has an input {name!r}{hint} (inputs: {all_ins})"
+        raise FlowsheetError(msg, variable=name, matches=matches)
+
+    # --- results -----------------------------------------------------------------------------------
+    def validate(self) -> None:
+        """Check the topology (names, connections, every part input fed); raise :class:`FlowsheetError`."""
+        _Structure(self)
+
+    def plant(self, scaled: bool | None = None) -> tuple[FlowsheetPlant, FlowsheetPlant]:
+        """Return ``(P, Pd)``: responses of the outputs to the MVs and to the DVs (section 6).
+
+        Parameters
+        ----------
+        scaled
+            Multiply each column by the input's allowed change from ``ranges`` (METHODS.md section 2).
+            ``None`` (default): scaled when ``ranges`` is not empty.
+
+        Returns
+        -------
+        tuple of FlowsheetPlant
+            ``P`` (outputs x MVs) and ``Pd`` (outputs x DVs); ``Pd`` has no columns when there are no
+            DVs. Both evaluate lazily at any frequency and share one interconnection solve per set of
+            frequencies.
+
+        Raises
+        ------
+        FlowsheetError
+            Topology errors, a missing range, or (at evaluation) a singular interconnection.
+        """
+        st = _Structure(self)
+        if scaled is None:
+            scaled = bool(self.ranges)
+        ext = st.mvs + st.dvs
+        scale = None
+        if scaled:
+            missing = [e for e in ext if e not in self.ranges]
+            if missing:
+                msg = f"scaled=True needs a range (allowed change) for every MV and DV; missing {missing}"
+                raise FlowsheetError(msg, variable=missing[0], key="ranges")
+            scale = np.array([self.ranges[e] for e in ext], dtype=float)
+            if not np.all(np.isfinite(scale)) or np.any(scale <= 0):
+                msg = f"ranges must be finite and positive; got {self.ranges}"
+                raise FlowsheetError(msg, key="ranges", value=dict(self.ranges))
+        nm = len(st.mvs)
+        p = FlowsheetPlant(st, range(nm), st.mvs, None if scale is None else scale[:nm])
+        pd = FlowsheetPlant(st, range(nm, len(ext)), st.dvs, None if scale is None else scale[nm:])
+        return p, pd
+
+    # --- construction from data ---------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Flowsheet:
+        """Build a flowsheet from plain data (e.g. the ``lsf_columns`` case of cases.json).
+
+        Parameters
+        ----------
+        data
+            ``{"parts": {name: part}, "connections": [[from, to, gain], ...], "mvs": [...],
+            "dvs": [...], "outputs": [...], "ranges": {...}}``. A part is either a
+            :class:`~crbridge.lti.FrequencyModel`, a ``TransferMatrix.to_dict()`` form (key
+            ``"elements"``), or gains with first-order dynamics: ``{"inputs", "outputs", "K",
+            "tau", "theta"}`` where ``tau``/``theta`` are a scalar, one value per element, or absent
+            (K_ij exp(-theta_ij s) / (tau_ij s + 1), METHODS.md section 5).
+
+        Raises
+        ------
+        FlowsheetError
+            A missing key or malformed part (the message names the part and key).
+        """
+        if not isinstance(data, Mapping):
+            msg = f"a flowsheet definition must be a mapping, got {type(data).__name__}"
+            raise FlowsheetError(msg, value=type(data).__name__)
+        parts_data = data.get("parts")
+        if not isinstance(parts_data, Mapping) or not parts_data:
+            msg = "a flowsheet definition needs a non-empty 'parts' mapping (part name -> part)"
+            raise FlowsheetError(msg, key="parts", value=parts_data)
+        parts = {str(name): _part_from_data(str(name), d) for name, d in parts_data.items()}
+        ranges = data.get("ranges") or {}
+        if not isinstance(ranges, Mapping):
+            msg = f"'ranges' must map input names to allowed changes, got {ranges!r}"
+            raise FlowsheetError(msg, key="ranges", value=ranges)
+        for key in ("mvs", "dvs", "outputs", "connections"):
+            val = data.get(key, [])
+            if isinstance(val, str) or not isinstance(val, Sequence):
+                msg = f"'{key}' must be a list, got {val!r}"
+                raise FlowsheetError(msg, key=key, value=val)
+        return cls(
+            parts=parts,
+            connections=data.get("connections", []),
+            mvs=data.get("mvs", []),
+            dvs=data.get("dvs", []),
+            outputs=data.get("outputs", []),
+            ranges=ranges,
+        )
+
+    def __repr__(self) -> str:
+        return (
+            f"Flowsheet(parts={list(self.parts)}, connections={len(self.connections)}, "
+            f"mvs={self.mvs}, dvs={self.dvs}, outputs={self.outputs})"
+        )
+
+
+def _part_from_data(name: str, d: Any) -> FrequencyModel:
+    if isinstance(d, FrequencyModel):
+        return d
+    if not isinstance(d, Mapping):
+        msg = f"part {name!r} must be a FrequencyModel or a mapping, got {type(d).__name__}"
+        raise FlowsheetError(msg, part=name)
+    if "elements" in d:
+        return _build_part(name, lambda: TransferMatrix.from_dict(dict(d)))
+    for key in ("inputs", "outputs", "K"):
+        if key not in d:
+            msg = f"part {name!r} needs key {key!r} (has {sorted(d)})"
+            raise FlowsheetError(msg, part=name, key=key)
+    gains = _build_part(name, lambda: np.asarray(d["K"], dtype=float))
+    ins, outs = list(d["inputs"]), list(d["outputs"])
+    if gains.shape != (len(outs), len(ins)):
+        msg = (
+            f"part {name!r}: K has shape {gains.shape}, expected (outputs, inputs) = {(len(outs), len(ins))}"
+        )
+        raise FlowsheetError(msg, part=name, key="K", value=gains.shape)
+    extras: dict[str, Any] = {}
+    for key in ("tau", "theta"):
+        if d.get(key) is not None:
+            arr = _build_part(name, lambda key=key: np.asarray(d[key], dtype=float))
+            if arr.ndim not in (0, 2) or (arr.ndim == 2 and arr.shape != gains.shape):
+                msg = f"part {name!r}: {key} must be a scalar or shaped like K {gains.shape}, got {arr.shape}"
+                raise FlowsheetError(msg, part=name, key=key, value=arr.shape)
+            extras[key] = arr if arr.ndim else float(arr)
+    return _build_part(name, lambda: TransferMatrix.from_gains(gains, inputs=ins, outputs=outs, **extras))
+
+
+def _build_part(name: str, build: Any) -> Any:
+    try:
+        return build()
+    except (TypeError, ValueError) as exc:
+        msg = f"part {name!r} could not be built: {exc}"
+        raise FlowsheetError(msg, part=name) from exc
