@@ -902,7 +902,7 @@ def simulate_linear(P: Any, controller: DecentralizedPI, scenario: Scenario, *, 
         G = _gains(Pd)
         dvec = np.array([scenario.disturbances.get(v, 0.0) for v in dvs])
         reference = dict(zip(sim.outputs, map(float, G @ dvec), strict=True))
-    limits = {lp.mv: (lp.lower, lp.upper) for lp in controller.loops}
+    limits = {lp.mv: (lp.lower, lp.upper) for lp in controller.loops}  # nominal is 0: absolute = deviation
     return ClosedLoopResult(time, Y, SP, U, D, S, list(sim.outputs), controller.cvs, controller.mvs, dvs,
                             controller, scenario, "linear", {}, sim.time_unit, limits, reference)
 
