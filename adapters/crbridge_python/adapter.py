@@ -963,6 +963,9 @@ class PythonSession(Session):
             self._x[:] = arr
 
 
+PythonAdapter.session_class = PythonSession  # lets the registry check the session contract
+
+
 def _as_float(value: Any) -> float:
     try:
         return float(value)
