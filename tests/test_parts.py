@@ -1,0 +1,162 @@
+"""Tests of crbridge.parts: part models K (x) Psi(s) from gains and heuristic rules (METHODS.md section 5)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from crbridge.errors import ValidationError
+from crbridge.heuristics import column_dynamics, exchanger_dynamics, vessel_dynamics
+from crbridge.holdups import ColumnHoldup, ExchangerHoldup, VesselHoldup
+from crbridge.parts import (
+    PairRule,
+    column_rules,
+    default_rules,
+    infer_column_roles,
+    part_model,
+    resolve_rules,
+    rules_frame,
+)
+
+N, NF, RHO = 20, 10, 40.0
+FLOWS = [3.0 / RHO] * NF + [2.0 / RHO] * (N - NF)  # m3/min, bottom to top
+
+
+@pytest.fixture
+def holdup() -> ColumnHoldup:
+    return ColumnHoldup(
+        tray_liquid_flow_m3_per_min=FLOWS,
+        diameter_m=1.0,
+        weir_length_m=0.65,
+        weir_height_m=0.0508,
+        n_trays=N,
+        feed_tray=NF,
+        condenser_holdup_m3=5.0 / RHO,
+        condenser_flow_m3_per_min=2.5 / RHO,
+        reboiler_holdup_m3=5.0 / RHO,
+        reboiler_flow_m3_per_min=3.0 / RHO,
+    )
+
+
+@pytest.fixture
+def gains() -> pd.DataFrame:
+    return pd.DataFrame(
+        [[0.878, -0.864, 0.1, 0.8], [1.082, -1.096, 0.2, 0.9]],
+        index=["xD", "xB"],
+        columns=["L", "V", "F", "zF"],
+    )
+
+
+def _hand_lags_and_residences() -> tuple[list[float], list[float]]:
+    lags, res = [], []
+    for q in FLOWS:
+        crest = (q / (111.0 * 0.65)) ** (2.0 / 3.0)
+        lags.append(math.pi * 1.0 / (666.0 * 0.65 * math.sqrt(crest)))
+        res.append(math.pi / 4.0 * (0.0508 + crest) / q)
+    return lags, res
+
+
+def test_column_default_rules(holdup: ColumnHoldup) -> None:
+    dyn = column_dynamics(holdup)
+    out_roles, in_roles = infer_column_roles(["xD", "xB"], ["L", "V", "F", "zF"])
+    assert out_roles == {"xD": "distillate", "xB": "bottoms"}
+    assert in_roles == {"L": "reflux", "V": "boilup", "F": "feed_flow", "zF": "feed_composition"}
+    table = column_rules(dyn, out_roles, in_roles)
+    lags, res = _hand_lags_and_residences()
+    tau = sum(res) + 5.0 / 2.5 + 5.0 / 3.0  # tau_I + M_D/(L+D) + M_B/L_1
+    for rule in table.values():
+        assert rule.tau == pytest.approx((tau,))
+    assert table[("xB", "L")].theta == pytest.approx(sum(lags))
+    assert table[("xB", "F")].theta == pytest.approx(sum(lags[:NF]))
+    assert table[("xB", "zF")].theta == pytest.approx(sum(lags[:NF]))
+    assert table[("xD", "L")].theta == 0.0
+    assert table[("xD", "zF")].theta == pytest.approx(sum(res[NF - 1 :]))
+    assert table[("xD", "V")].theta == 0.0
+    assert table[("xB", "V")].theta == 0.0
+    assert "residence" in table[("xD", "zF")].source
+
+
+def test_part_model_from_dataframe_with_override(holdup: ColumnHoldup, gains: pd.DataFrame) -> None:
+    G = part_model(gains, holdup, overrides={("xB", "V"): {"theta": 0.5}, ("xD", "L"): PairRule(0.2, (3.0,))})
+    assert G.outputs == ["xD", "xB"]
+    assert G.inputs == ["L", "V", "F", "zF"]
+    np.testing.assert_allclose(G.gain_matrix(), gains.to_numpy())
+    assert G.element("xB", "V").theta == pytest.approx(0.5)
+    # the dict override keeps the default lag
+    assert G.element("xB", "V").tau == G.element("xB", "L").tau
+    assert G.element("xD", "L").tau == (3.0,)
+    # frequency response of one element computed by hand
+    el = G.element("xB", "L")
+    w = np.array([0.01, 0.1])
+    expected = 1.082 * np.exp(-1j * w * el.theta) / (1j * w * el.tau[0] + 1)
+    np.testing.assert_allclose(G.freqresp(w)[:, 1, 0], expected)
+
+
+def test_explicit_roles_and_subsets(holdup: ColumnHoldup, gains: pd.DataFrame) -> None:
+    G = part_model(
+        gains,
+        column_dynamics(holdup),
+        roles={"inputs": {"zF": "other"}},
+        outputs=["xB"],
+        inputs=["zF", "L"],
+    )
+    assert G.shape == (1, 2)
+    assert G.element("xB", "zF").theta == 0.0
+    with pytest.raises(ValidationError, match="known roles"):
+        part_model(gains, holdup, roles={"inputs": {"L": "reboiler"}})
+    with pytest.raises(ValidationError, match="not a variable of the part"):
+        part_model(gains, holdup, roles={"inputs": {"Q": "reflux"}})
+    with pytest.raises(ValidationError, match="not in the gain table"):
+        part_model(gains, holdup, inputs=["Q"])
+
+
+def test_rules_without_dynamics() -> None:
+    K = pd.DataFrame([[1.0, 2.0]], index=["y"], columns=["a", "b"])
+    with pytest.raises(ValidationError, match="no dynamics rule"):
+        part_model(K)
+    G = part_model(K, rules={("y", "a"): {"tau": 4.0, "theta": 1.0}}, default={"tau": [2.0]})
+    assert G.element("y", "a").tau == (4.0,)
+    assert G.element("y", "a").theta == 1.0
+    assert G.element("y", "b").tau == (2.0,)
+    with pytest.raises(ValidationError, match="not an \\(output, input\\) pair"):
+        resolve_rules(["y"], ["a"], overrides={("y", "z"): {"theta": 1.0}}, default={})
+    with pytest.raises(ValidationError, match="unknown"):
+        PairRule.coerce({"delay": 1.0})
+    with pytest.raises(ValidationError, match="theta"):
+        PairRule(theta=-1.0)
+
+
+def test_vessel_and_exchanger_rules() -> None:
+    mixed = vessel_dynamics(VesselHoldup(volume_m3=1.0, flow_m3_per_min=0.2))
+    plug = vessel_dynamics(VesselHoldup(volume_m3=1.0, flow_m3_per_min=0.2, mixing="plug"))
+    assert default_rules(mixed, ["T"], ["q"])[("T", "q")].tau == pytest.approx((5.0,))
+    rule = default_rules(plug, ["T"], ["q"])[("T", "q")]
+    assert (rule.theta, rule.tau) == (pytest.approx(5.0), ())
+    ex = exchanger_dynamics(
+        ExchangerHoldup(
+            tube_volume_m3=0.2, shell_volume_m3=0.9, tube_flow_m3_per_min=0.1, shell_flow_m3_per_min=0.3
+        )
+    )
+    table = default_rules(
+        ex,
+        ["Tt_out", "Ts_out"],
+        ["Ft", "Fs"],
+        roles={"outputs": {"Tt_out": "tube", "Ts_out": "shell"}, "inputs": {"Ft": "tube", "Fs": "shell"}},
+    )
+    assert table[("Tt_out", "Ft")].tau == pytest.approx((2.0,))
+    assert table[("Tt_out", "Fs")].tau == pytest.approx((3.0, 2.0))
+    assert table[("Ts_out", "Fs")].tau == pytest.approx((3.0,))
+    with pytest.raises(ValidationError, match="need a side"):
+        default_rules(ex, ["T"], ["F"])
+    frame = rules_frame(table)
+    assert list(frame.columns) == ["output", "input", "theta", "tau", "lead", "source"]
+    assert len(frame) == 4
+
+
+def test_nan_gain_is_reported(gains: pd.DataFrame, holdup: ColumnHoldup) -> None:
+    gains.loc["xB", "F"] = np.nan
+    with pytest.raises(ValidationError, match=r"\('xB', 'F'\)"):
+        part_model(gains, holdup)
