@@ -10,6 +10,9 @@ import pytest
 
 DATA = Path(__file__).parent / "data"
 
+# session fixtures that build the project's FMUs once (tests/fmu_fixtures.py)
+pytest_plugins = ["fmu_fixtures"]
+
 
 @pytest.fixture(scope="session")
 def cases() -> dict[str, Any]:
