@@ -1,0 +1,124 @@
+"""Holdup data from FMU variables (METHODS.md sections 4 and 5).
+
+The ``holdups`` option maps part names to the fields of a :mod:`crbridge.holdups` record::
+
+    holdups={
+        "column": {
+            "kind": "column",
+            "tray_holdup_m3": "Mvol[*]",                 # every element Mvol[1], Mvol[2], ... in index order
+            "tray_liquid_flow_m3_per_min": "Lvol[*]",
+            "diameter_m": 1.0,                           # a literal number
+            "feed_tray": "NF",                           # the value of a variable
+            "condenser_holdup_m3": {"var": "M_D", "factor": 0.025},   # value times a factor (kmol -> m3)
+        },
+        "reactor": {"kind": "vessel", "volume_m3": "V", "flow_m3_per_min": "q_out"},
+    }
+
+A field spec is a number, a variable name, a pattern ``"name[*]"``, a list of names and numbers
+(giving a list), or ``{"var": <name or pattern>, "factor": <number>}``. Integer fields
+(``n_trays``, ``feed_tray``) are rounded. Values are read at the current (steady) state.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from crbridge.errors import UnknownVariableError, ValidationError, close_matches
+from crbridge.holdups import Holdup, holdup_from_dict
+
+from .model import FMUModel
+
+__all__ = ["expand_pattern", "read_holdups"]
+
+_INT_FIELDS = {"n_trays", "feed_tray", "n_tubes"}
+_INDEX = re.compile(r"^(.*)\[(\d+(?:,\d+)*)\]$")
+
+
+def expand_pattern(pattern: str, model: FMUModel) -> list[str]:
+    """Names matching ``"name[*]"`` in index order (FMI 3.0 array elements or FMI 2.0 scalars)."""
+    base = pattern[:-3]
+    if base in model.arrays:
+        return list(model.arrays[base])
+    found: list[tuple[tuple[int, ...], str]] = []
+    for name in model.elements:
+        m = _INDEX.match(name)
+        if m and m.group(1) == base:
+            found.append((tuple(int(i) for i in m.group(2).split(",")), name))
+    if not found:
+        matches = close_matches(base, {(_INDEX.match(n) or [None, n])[1] for n in model.elements})
+        hint = f"; did you mean {', '.join(repr(m + '[*]') for m in matches)}?" if matches else ""
+        msg = f"holdup pattern {pattern!r} matches no variable of FMU {model.folder.source.name}{hint}"
+        raise UnknownVariableError(msg, variable=pattern, matches=matches)
+    return [name for _, name in sorted(found)]
+
+
+def read_holdups(
+    spec: Mapping[str, Mapping[str, Any]], model: FMUModel, read: Callable[[Sequence[str]], np.ndarray]
+) -> dict[str, Holdup]:
+    """Build holdup records from the mapping ``spec`` with ``read(names) -> values``.
+
+    Raises
+    ------
+    ValidationError
+        A part without ``kind``, a malformed field spec, or values the record refuses.
+    UnknownVariableError
+        A variable name or pattern the FMU does not have.
+    """
+    out: dict[str, Holdup] = {}
+    for part, fields in spec.items():
+        if not isinstance(fields, Mapping) or "kind" not in fields:
+            msg = f"holdups[{part!r}] must be a mapping with a 'kind' (column|exchanger|vessel), got {fields}"
+            raise ValidationError(msg, key=f"holdups.{part}", value=fields)
+        data: dict[str, Any] = {"kind": fields["kind"]}
+        for key, fspec in fields.items():
+            if key == "kind":
+                continue
+            value = _value(fspec, model, read, f"holdups.{part}.{key}")
+            if key in _INT_FIELDS and value is not None:
+                value = round(float(value))
+            data[key] = value
+        out[part] = holdup_from_dict(data)
+    return out
+
+
+def _names(spec: str, model: FMUModel) -> tuple[list[str], bool]:
+    if spec.endswith("[*]"):
+        return expand_pattern(spec, model), True
+    return [spec], False
+
+
+def _value(
+    fspec: Any, model: FMUModel, read: Callable[[Sequence[str]], np.ndarray], where: str
+) -> float | list[float] | None:
+    if fspec is None:
+        return None
+    if isinstance(fspec, bool):
+        msg = f"{where}: expected a number, variable name, pattern or list, got {fspec!r}"
+        raise ValidationError(msg, key=where, value=fspec)
+    if isinstance(fspec, (int, float)):
+        return float(fspec)
+    if isinstance(fspec, str):
+        names, is_list = _names(fspec, model)
+        vals = [float(v) for v in read(names)]
+        return vals if is_list else vals[0]
+    if isinstance(fspec, Mapping):
+        if "var" not in fspec or set(fspec) - {"var", "factor"}:
+            msg = f"{where}: a mapping needs 'var' and optionally 'factor', got {dict(fspec)!r}"
+            raise ValidationError(msg, key=where, value=dict(fspec))
+        factor = float(fspec.get("factor", 1.0))
+        base = _value(fspec["var"], model, read, where)
+        if isinstance(base, list):
+            return [factor * v for v in base]
+        return None if base is None else factor * base
+    if isinstance(fspec, (list, tuple)):
+        vals: list[float] = []
+        for item in fspec:
+            v = _value(item, model, read, where)
+            vals.extend(v if isinstance(v, list) else [v])  # type: ignore[list-item]
+        return vals
+    msg = f"{where}: expected a number, variable name, pattern or list, got {fspec!r}"
+    raise ValidationError(msg, key=where, value=fspec)

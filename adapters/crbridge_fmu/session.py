@@ -1,0 +1,968 @@
+"""A live FMU: values by name, steady state, snapshots, exact Jacobians, dynamic stepping.
+
+Steady state (METHODS.md sections 3 and 4):
+
+* **Model Exchange** - solve f(x, u) = 0 for the continuous states with scipy's hybrid Powell
+  method (``scipy.optimize.root(method="hybr")``) in scaled states z = x / s, s_i = max(|x0_i|,
+  nominal_i); the Jacobian comes from the FMU's directional derivatives when it provides them,
+  else from forward differences. A few exact Newton steps polish the root. When Newton fails the
+  states are integrated in time (scipy BDF) and Newton is tried again from there.
+* **Co-Simulation** - line-out: step the FMU until every watched output changes by less than
+  ``lineout_tol * max(|y|, lineout_floor)`` per time unit for ``lineout_settle_steps`` steps;
+  :class:`~crbridge.errors.ConvergenceError` naming the moving outputs after ``lineout_max_time``.
+
+Exact gains: ``jacobian()`` returns A, B, C, D from directional derivatives at the steady state
+(K = D - C A^-1 B is formed by the engine). Co-Simulation sessions refuse (their directional
+derivatives, where they exist, are not steady-state gains).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+import uuid
+from collections import OrderedDict
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from crbridge.adapter import Capabilities, Causality, Jacobian, ReopenSpec, Session, SolveInfo, Variable
+from crbridge.errors import (
+    CapabilityError,
+    ConvergenceError,
+    FMUError,
+    InputBoundsError,
+    ModelError,
+    SimulatorTimeoutError,
+    UnknownVariableError,
+    ValidationError,
+    close_matches,
+)
+
+from ._fmi import RawFMU, vr_array
+from .holdups import read_holdups
+from .model import Element, FMUModel
+from .options import FMUOptions
+
+__all__ = ["FMUSession", "FMUSnapshot"]
+
+_MAX_LIVE_STATES = 16
+
+
+@dataclass(frozen=True)
+class FMUSnapshot:
+    """A picklable snapshot of an FMU session (see :meth:`FMUSession.snapshot`).
+
+    Attributes
+    ----------
+    token
+        Identifies the live FMU state kept by the session that took it (fast restore there).
+    state
+        Serialised FMU state bytes, when the FMU can serialise (restore in any process).
+    x
+        ME continuous states (model units).
+    time
+        FMU time.
+    values
+        Inputs and tunable parameters set through the session.
+    fixed
+        Fixed parameters and start values (a change needs re-initialisation).
+    """
+
+    token: str
+    state: bytes | None
+    x: np.ndarray | None
+    time: float
+    values: dict[str, float] = field(default_factory=dict)
+    fixed: dict[str, float] = field(default_factory=dict)
+
+
+class _NonFinite(Exception):
+    pass
+
+
+class _Plan:
+    """Read/write plan for a list of elements: one FMI call for all of them."""
+
+    def __init__(self, elements: Sequence[Element]) -> None:
+        vrs: list[int] = []
+        start: dict[int, int] = {}
+        total = 0
+        for el in elements:
+            if el.vr not in start:
+                start[el.vr] = total
+                vrs.append(el.vr)
+                total += el.size
+        self.elements = list(elements)
+        self.vrs = vr_array(vrs)
+        self.nvr = len(vrs)
+        self.buf = np.zeros(total)
+        self.gather = np.array([start[el.vr] + el.offset for el in elements], dtype=np.intp)
+        self.whole = total == len(elements) and len(set(self.gather.tolist())) == total
+
+    def get(self, raw: RawFMU) -> np.ndarray:
+        raw.get_f64(self.vrs, self.nvr, self.buf)
+        return self.buf[self.gather]
+
+    def set(self, raw: RawFMU, values: np.ndarray) -> None:
+        if not self.whole:
+            raw.get_f64(self.vrs, self.nvr, self.buf)
+        self.buf[self.gather] = values
+        raw.set_f64(self.vrs, self.nvr, self.buf)
+
+
+class FMUSession(Session):
+    """One instantiated FMU (opened by :class:`crbridge_fmu.FMUAdapter`).
+
+    Attributes
+    ----------
+    model
+        The :class:`~crbridge_fmu.model.FMUModel` (shared by every session on the same file).
+    options
+        The validated :class:`~crbridge_fmu.options.FMUOptions`.
+    interface
+        ``"me"`` or ``"cs"``.
+    capabilities
+        What *this* session can do (the adapter's class-level flags are the maximum). Snapshot and
+        reopen are always available; jacobian only for Model Exchange with directional derivatives
+        (or ``jacobian="fd"``); holdups only when the ``holdups`` option maps some.
+    """
+
+    def __init__(self, adapter: Any, model: FMUModel, options: FMUOptions, interface: str) -> None:
+        self.adapter = adapter
+        self.model = model
+        self.options = options
+        self.interface = interface
+        attrs = model.interfaces[interface]
+        self._attrs = attrs
+        self.time_unit = options.time_unit or model.time_unit or "s"
+        self.n_states = len(model.states) if interface == "me" else 0
+        self._closed = False
+        self.raw = RawFMU(
+            model.folder.path,
+            model.folder.fmi_version,
+            interface,
+            str(attrs["modelIdentifier"]),
+            model.token,
+            self.n_states,
+            str(model.folder.source),
+            options.accept_warning,
+        )
+        self._plans: dict[tuple[str, ...], _Plan] = {}
+        self._values: dict[str, float] = {}
+        self._fixed: dict[str, float] = {}
+        self._live: OrderedDict[str, Any] = OrderedDict()
+        self._time = 0.0
+        self._dyn_offset = 0.0
+        self._dynamic = False
+        self._x = np.zeros(self.n_states)
+        self.n_rhs = 0
+        dd = bool(attrs["providesDirectionalDerivatives"])
+        self.provides_directional = dd
+        if options.jacobian == "directional" and not dd:
+            msg = (
+                f"FMU {model.folder.source} does not provide directional derivatives "
+                f"(providesDirectionalDerivative(s) is not true for {interface.upper()}); use jacobian='fd'"
+            )
+            raise ValidationError(msg, key="jacobian", value="directional")
+        jac_ok = interface == "me" and (
+            (options.jacobian in {"auto", "directional"} and dd) or options.jacobian == "fd"
+        )
+        self.capabilities = Capabilities(
+            holdups=bool(options.holdups), snapshot=True, jacobian=jac_ok, dynamic=True, reopen=True
+        )
+        try:
+            for name, value in options.start_values.items():
+                el = self._element(name)
+                self._fixed[el.name] = float(value)
+            self._initialize(np.asarray(options.x0, dtype=float) if options.x0 is not None else None)
+            self._setup_me()
+        except BaseException:
+            self.close()
+            raise
+
+    # --- helpers ------------------------------------------------------------------------------------
+    def _element(self, name: str) -> Element:
+        try:
+            return self.model.elements[name]
+        except KeyError:
+            pass
+        except TypeError:
+            msg = f"variable names are strings, got {name!r}"
+            raise UnknownVariableError(msg, variable=name, matches=[]) from None
+        matches = close_matches(name, self.model.elements)
+        hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
+        msg = f"FMU {self.model.folder.source.name} has no variable {name!r}{hint}"
+        raise UnknownVariableError(msg, variable=name, matches=matches, file=str(self.model.folder.source))
+
+    def _plan(self, names: Sequence[str]) -> _Plan:
+        key = tuple(names)
+        plan = self._plans.get(key)
+        if plan is None:
+            plan = _Plan([self._element(n) for n in key])
+            self._plans[key] = plan
+        return plan
+
+    def _check_open(self) -> None:
+        if self._closed:
+            msg = f"the session on FMU {self.model.folder.source.name} is closed"
+            raise FMUError(msg, adapter="fmu", file=str(self.model.folder.source), call="closed")
+
+    @property
+    def fmi_calls(self) -> int:
+        """FMI calls made by this session so far (for benchmarks)."""
+        return 0 if self._closed else self.raw.n_calls
+
+    # --- initialisation -----------------------------------------------------------------------------
+    def _initialize(self, x_warm: np.ndarray | None) -> None:
+        starts = {**self._fixed, **self._values}
+
+        def set_starts() -> None:
+            if starts:
+                names = list(starts)
+                self._plan(names).set(self.raw, np.array([starts[n] for n in names], dtype=float))
+
+        self.raw.initialize(0.0, set_starts)
+        self._time = 0.0
+        if self.interface == "me":
+            self.raw.set_time(0.0)
+            if x_warm is not None:
+                if x_warm.shape != (self.n_states,):
+                    msg = f"x0 has {x_warm.size} values, the FMU has {self.n_states} continuous states"
+                    raise ValidationError(
+                        msg, key="x0", value=list(x_warm), expected=f"{self.n_states} values"
+                    )
+                self.raw.set_x(x_warm)
+            self._x = self.raw.get_x()
+
+    def _setup_me(self) -> None:
+        if self.interface != "me":
+            return
+        n = self.n_states
+        self._der_plan = _Plan(self.model.derivatives)
+        # directional-derivative plans: unknowns = derivatives; one known (state element) at a time
+        self._dd_unknown_vrs = self._der_plan.vrs
+        self._dd_unknown_n = self._der_plan.nvr
+        self._dd_out = np.zeros(self._der_plan.buf.size)
+        self._nominal = np.abs(self.raw.nominals_x()) if n else np.ones(0)
+
+    def _reinitialize(self) -> None:
+        """Reset and initialise again (fixed parameters changed), warm-starting the ME states."""
+        x_warm = self._x.copy() if self.interface == "me" else None
+        self._free_live()
+        self.raw.reset()
+        self._initialize(x_warm)
+
+    # --- required contract ----------------------------------------------------------------------------
+    def variables(self) -> list[Variable]:
+        """Every floating-point variable (FMI 3.0 arrays element by element, ``x[1]`` ...)."""
+        return list(self.model.variables)
+
+    def variable(self, name: str) -> Variable:
+        """The :class:`Variable` called ``name`` (UnknownVariableError with close matches)."""
+        return self._element(name).as_variable()
+
+    def _check_settable(self, el: Element, value: float) -> None:
+        if el.kind not in (Causality.INPUT, Causality.PARAMETER) and el.name not in self.options.start_values:
+            inputs = [e.name for e in self.model.elements.values() if e.kind is Causality.INPUT]
+            msg = (
+                f"variable {el.name!r} of FMU {self.model.folder.source.name} is not an input or a "
+                f"parameter (causality {el.fmi_causality!r}); inputs are {inputs}"
+            )
+            raise ValidationError(
+                msg, key=el.name, variable=el.name, value=value, expected="an input or parameter"
+            )
+        if not np.isfinite(value) or value < el.lower or value > el.upper:
+            msg = (
+                f"value {value!r} of {el.name!r} is outside its declared range "
+                f"[{el.lower:g}, {el.upper:g}] {el.unit}".rstrip()
+            )
+            raise InputBoundsError(msg, variable=el.name, value=value, lower=el.lower, upper=el.upper)
+
+    def set_values(self, values: Mapping[str, float]) -> None:
+        """Set inputs and parameters by name (model units).
+
+        Inputs and tunable parameters are set in the running FMU (ME: tunable parameters in event
+        mode). Fixed parameters (``variability="fixed"``) reset the FMU and initialise it again
+        with every value set so far (ME states warm-started from the current ones).
+
+        Raises
+        ------
+        UnknownVariableError
+            No such variable (the message lists close matches).
+        ValidationError
+            The variable is not an input or parameter.
+        InputBoundsError
+            Outside the declared min/max.
+        """
+        self._check_open()
+        live_in: dict[str, float] = {}
+        live_par: dict[str, float] = {}
+        fixed: dict[str, float] = {}
+        for name, value in values.items():
+            el = self._element(name)
+            v = float(value)
+            self._check_settable(el, v)
+            if el.kind is Causality.INPUT:
+                live_in[el.name] = v
+            elif el.kind is Causality.PARAMETER and el.tunable:
+                live_par[el.name] = v
+            else:
+                fixed[el.name] = v
+        if fixed:
+            self._fixed.update(fixed)
+            self._values.update(live_in)
+            self._values.update(live_par)
+            self._reinitialize()
+            return
+        if live_in:
+            names = list(live_in)
+            self._plan(names).set(self.raw, np.fromiter(live_in.values(), float, len(names)))
+            self._values.update(live_in)
+        if live_par:
+            names = list(live_par)
+            arr = np.fromiter(live_par.values(), float, len(names))
+            if self.interface == "me":
+                self.raw.event_update(lambda: self._plan(names).set(self.raw, arr))
+            else:
+                self._plan(names).set(self.raw, arr)
+            self._values.update(live_par)
+
+    def set_array(self, names: Sequence[str], values: np.ndarray) -> None:
+        """Array form of :meth:`set_values` (same checks)."""
+        self.set_values(dict(zip(names, (float(v) for v in np.asarray(values, dtype=float)), strict=True)))
+
+    def get_values(self, names: Sequence[str]) -> dict[str, float]:
+        """Read variables by name (model units)."""
+        arr = self.get_array(names)
+        return {n: float(v) for n, v in zip(names, arr, strict=True)}
+
+    def get_array(self, names: Sequence[str]) -> np.ndarray:
+        """Read ``names`` into a float array (one FMI call)."""
+        self._check_open()
+        if isinstance(names, str):
+            names = [names]
+        return self._plan(names).get(self.raw).copy()
+
+    # --- steady state -----------------------------------------------------------------------------
+    def solve(self, timeout: float | None = None) -> SolveInfo:
+        """Solve to steady state at the current inputs (ME Newton / CS line-out), see the module doc.
+
+        Raises
+        ------
+        ConvergenceError
+            Co-Simulation line-out did not settle within ``lineout_max_time``.
+        ModelError
+            NaN/inf state derivatives at the starting point.
+        SimulatorTimeoutError
+            Wall time above ``timeout`` (or the ``timeout`` option).
+        FMUError
+            An FMI call failed.
+        """
+        self._check_open()
+        timeout = timeout if timeout is not None else self.options.timeout
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        if self.interface == "me":
+            return self._solve_me(deadline, timeout)
+        return self._lineout(deadline, timeout)
+
+    def _rhs(self, x: np.ndarray) -> np.ndarray:
+        self.raw.set_x(x)
+        self.n_rhs += 1
+        return self.raw.get_dx()
+
+    def _jac_x(self, x: np.ndarray) -> np.ndarray:
+        """df/dx at x (directional derivatives, else forward differences)."""
+        n = self.n_states
+        if self.provides_directional and self.options.jacobian != "fd":
+            self.raw.set_x(x)
+            J = np.empty((n, n))
+            for j, el in enumerate(self.model.states):
+                J[:, j] = self._dd_column(el)[:n]
+            return J
+        f0 = self._rhs(x)
+        J = np.empty((n, n))
+        s = np.maximum(np.abs(x), self._nominal)
+        for j in range(n):
+            h = 1e-7 * s[j]
+            xp = x.copy()
+            xp[j] += h
+            J[:, j] = (self._rhs(xp) - f0) / h
+        self.raw.set_x(x)
+        return J
+
+    def _dd_column(self, known: Element, extra: _Plan | None = None) -> np.ndarray:
+        """Directional derivative of the derivatives (and ``extra`` unknowns) w.r.t. one element."""
+        seed = np.zeros(known.size)
+        seed[known.offset] = 1.0
+        kv = vr_array([known.vr])
+        if extra is None:
+            out = self.raw.directional(self._dd_unknown_vrs, self._dd_unknown_n, kv, 1, seed, self._dd_out)
+            return out[self._der_plan.gather]
+        out = np.zeros(extra.buf.size)
+        self.raw.directional(extra.vrs, extra.nvr, kv, 1, seed, out)
+        return out[extra.gather]
+
+    def _solve_me(self, deadline: float | None, timeout: float | None) -> SolveInfo:
+        from scipy.optimize import root
+
+        t0 = time.perf_counter()
+        n0 = self.n_rhs
+        x0 = self._x.copy()
+        n = self.n_states
+        if n == 0:
+            return SolveInfo(True, 0.0, 0, 0, "none", "no continuous states", time.perf_counter() - t0)
+        s = np.maximum(np.maximum(np.abs(x0), self._nominal), 1e-12)
+        tol = self.options.tol
+
+        def check_time() -> None:
+            if deadline is not None and time.perf_counter() > deadline:
+                msg = f"steady-state solve of FMU {self.model.folder.source.name} exceeded {timeout} s"
+                raise SimulatorTimeoutError(msg, adapter="fmu", timeout=timeout)
+
+        def F(z: np.ndarray) -> np.ndarray:
+            check_time()
+            f = self._rhs(z * s)
+            if not np.all(np.isfinite(f)):
+                raise _NonFinite
+            return f / s
+
+        def JF(z: np.ndarray) -> np.ndarray:
+            return self._jac_x(z * s) * (s[None, :] / s[:, None])
+
+        f_start = self._rhs(x0)
+        if not np.all(np.isfinite(f_start)):
+            bad = [e.name for e, v in zip(self.model.derivatives, f_start, strict=True) if not np.isfinite(v)]
+            name = self.model.folder.source.name
+            msg = f"FMU {name} returns non-finite derivatives {bad[:5]} at the start point"
+            raise ModelError(msg, adapter="fmu", variable=bad[0] if bad else None)
+
+        def newton(z_start: np.ndarray) -> tuple[np.ndarray, float, int, str]:
+            try:
+                sol = root(
+                    F,
+                    z_start,
+                    jac=JF,
+                    method="hybr",
+                    options={"xtol": 1e-13, "maxfev": self.options.max_iter},
+                )
+                z, msg = sol.x, str(sol.message)
+                r = np.max(np.abs(F(z)))
+            except (_NonFinite, FMUError, np.linalg.LinAlgError, ValueError) as exc:
+                return z_start, np.inf, 0, f"hybr failed: {type(exc).__name__} {exc}".strip()
+            its = int(getattr(sol, "nfev", 0))
+            # exact Newton polish (quadratic convergence near the root)
+            for _ in range(4):
+                if r <= tol * 1e-3:
+                    break
+                try:
+                    dz = np.linalg.solve(JF(z), -F(z))
+                    z_new = z + dz
+                    r_new = np.max(np.abs(F(z_new)))
+                except (_NonFinite, FMUError, np.linalg.LinAlgError):
+                    break
+                if not r_new < r:
+                    break
+                z, r = z_new, r_new
+                its += 1
+            return z, r, its, msg
+
+        z, r, its, msg = newton(x0 / s)
+        method = "hybr"
+        if not r <= tol and self.options.integrate_fallback:
+            z_int = self._integrate_to_steady(x0, s, check_time)
+            if z_int is not None:
+                z2, r2, its2, msg2 = newton(z_int)
+                its += its2
+                if r2 < r:
+                    z, r, msg = z2, r2, msg2
+                method = "integrate+hybr"
+        converged = bool(r <= tol)
+        x = z * s if np.all(np.isfinite(z)) else x0
+        if not converged and not np.isfinite(r):
+            x = x0
+        self.raw.set_x(x)
+        f = self.raw.get_dx()
+        self._x = x.copy()
+        return SolveInfo(
+            converged=converged,
+            residual_norm=float(np.max(np.abs(f))),
+            iterations=its,
+            n_evaluations=self.n_rhs - n0,
+            method=method,
+            message="" if converged else f"scaled residual {r:.3g} > tol {tol:g} ({msg})",
+            seconds=time.perf_counter() - t0,
+        )
+
+    def _integrate_to_steady(
+        self, x0: np.ndarray, s: np.ndarray, check_time: Callable[[], None]
+    ) -> np.ndarray | None:
+        """Integrate dx/dt = f(x) in time until the scaled residual is small; return z = x / s."""
+        from scipy.integrate import solve_ivp
+
+        def fun(_t: float, x: np.ndarray) -> np.ndarray:
+            check_time()
+            f = self._rhs(x)
+            if not np.all(np.isfinite(f)):
+                raise _NonFinite
+            return f
+
+        def jac(_t: float, x: np.ndarray) -> np.ndarray:
+            return self._jac_x(x)
+
+        x = x0.copy()
+        t, dt = 0.0, 1.0
+        while t < self.options.integrate_max_time:
+            try:
+                sol = solve_ivp(fun, (0.0, dt), x, method="BDF", jac=jac, rtol=1e-8, atol=1e-12 * s)
+            except (_NonFinite, FMUError):
+                return None
+            if not sol.success:
+                return None
+            x = sol.y[:, -1]
+            t += dt
+            r = np.max(np.abs(self._rhs(x) / s))
+            if r < 1e-6:
+                return x / s
+            dt *= 4.0
+        return x / s
+
+    def _watch_plan(self) -> _Plan:
+        names = self.options.lineout_outputs or [e.name for e in self.model.outputs]
+        if not names:
+            msg = (
+                f"FMU {self.model.folder.source.name} has no outputs to watch during line-out; "
+                "name some with the lineout_outputs option"
+            )
+            raise ValidationError(msg, key="lineout_outputs")
+        return self._plan(names)
+
+    def _lineout(self, deadline: float | None, timeout: float | None) -> SolveInfo:
+        t0 = time.perf_counter()
+        opt = self.options
+        plan = self._watch_plan()
+        h = opt.lineout_step or self.model.default_step or 1.0
+        y_prev = plan.get(self.raw).copy()
+        t_begin = self._time
+        steps = settled = 0
+        ratio = np.inf
+        rate = np.zeros_like(y_prev)
+        while True:
+            self.raw.do_step(self._time, h)
+            self._time += h
+            steps += 1
+            y = plan.get(self.raw)
+            if not np.all(np.isfinite(y)):
+                bad = [e.name for e, v in zip(plan.elements, y, strict=True) if not np.isfinite(v)]
+                name = self.model.folder.source.name
+                msg = f"FMU {name} returned non-finite outputs {bad[:5]} at t = {self._time:g}"
+                raise ModelError(msg, adapter="fmu", variable=bad[0])
+            rate = np.abs(y - y_prev) / h
+            ratios = rate / np.maximum(np.abs(y), opt.lineout_floor)
+            ratio = float(np.max(ratios))
+            y_prev[:] = y
+            if ratio <= opt.lineout_tol:
+                settled += 1
+                if settled >= opt.lineout_settle_steps:
+                    break
+            else:
+                settled = 0
+            if self._time - t_begin >= opt.lineout_max_time:
+                moving = [
+                    f"{e.name} ({r:.3g} {e.unit}/{self.time_unit})".replace(" /", " 1/")
+                    for e, r, q in zip(plan.elements, rate, ratios, strict=True)
+                    if q > opt.lineout_tol
+                ]
+                msg = (
+                    f"line-out of Co-Simulation FMU {self.model.folder.source.name} did not settle within "
+                    f"lineout_max_time = {opt.lineout_max_time:g} {self.time_unit} (step {h:g}): outputs "
+                    f"still moving: {', '.join(moving[:6])}; relative rate {ratio:.3g} > lineout_tol "
+                    f"{opt.lineout_tol:g}"
+                    f" per {self.time_unit}. Raise lineout_max_time or lineout_tol"
+                )
+                raise ConvergenceError(msg, adapter="fmu", residual_norm=float(np.max(rate)), outputs=moving)
+            if deadline is not None and steps % 32 == 0 and time.perf_counter() > deadline:
+                msg = f"line-out of FMU {self.model.folder.source.name} exceeded {timeout} s"
+                raise SimulatorTimeoutError(msg, adapter="fmu", timeout=timeout)
+        return SolveInfo(
+            converged=True,
+            residual_norm=float(np.max(rate)) if rate.size else 0.0,
+            iterations=steps,
+            n_evaluations=steps,
+            method="lineout",
+            message=f"settled after {self._time - t_begin:g} {self.time_unit}",
+            seconds=time.perf_counter() - t0,
+        )
+
+    # --- snapshot / restore -------------------------------------------------------------------------
+    @property
+    def _can_get_set(self) -> bool:
+        return bool(self._attrs["canGetAndSetFMUState"])
+
+    @property
+    def _can_serialize(self) -> bool:
+        return bool(self._attrs["canSerializeFMUState"]) and self._can_get_set
+
+    def _free_live(self) -> None:
+        while self._live:
+            _, st = self._live.popitem()
+            with contextlib.suppress(FMUError):
+                self.raw.free_state(st)
+
+    def snapshot(self) -> FMUSnapshot:
+        """Save the current (converged) state: FMU state (live and serialised) + ME states + values."""
+        self._check_open()
+        token = uuid.uuid4().hex
+        data = None
+        if self._can_get_set:
+            st = self.raw.get_state()
+            self._live[token] = st
+            while len(self._live) > _MAX_LIVE_STATES:
+                _, old = self._live.popitem(last=False)
+                self.raw.free_state(old)
+            if self._can_serialize:
+                data = self.raw.serialize(st)
+        x = self._x.copy() if self.interface == "me" else None
+        return FMUSnapshot(token, data, x, self._time, dict(self._values), dict(self._fixed))
+
+    def restore(self, snap: Any) -> None:
+        """Restore a :class:`FMUSnapshot` (or serialised FMU state bytes from a :class:`ReopenSpec`).
+
+        Uses, in order: the live FMU state of this session, the serialised bytes, or (ME) the saved
+        state vector; a Co-Simulation FMU that cannot set its state is reset, initialised with the
+        snapshot's values and lined out again. A change of fixed parameters re-initialises first.
+        """
+        self._check_open()
+        if isinstance(snap, (bytes, bytearray)):
+            self._load_state_bytes(bytes(snap))
+            return
+        if not isinstance(snap, FMUSnapshot):
+            msg = f"restore() expects an FMUSnapshot or FMU state bytes, got {type(snap).__name__}"
+            raise ValidationError(msg, key="snapshot", value=type(snap).__name__)
+        if snap.fixed != self._fixed:
+            self._fixed = dict(snap.fixed)
+            self._values = dict(snap.values)
+            self._reinitialize()
+        live = self._live.get(snap.token)
+        if live is not None:
+            self.raw.set_state(live)
+        elif snap.state is not None and self._can_serialize:
+            st = self.raw.deserialize(snap.state)
+            self._live[snap.token] = st
+            self.raw.set_state(st)
+        else:
+            changed = {k: v for k, v in snap.values.items() if self._values.get(k) != v}
+            if changed:
+                self.set_values(changed)
+            if self.interface == "cs":
+                self._values = dict(snap.values)
+                self._reinitialize()
+                self._lineout(None, None)
+        self._values = dict(snap.values)
+        self._time = snap.time
+        if self.interface == "me" and snap.x is not None:
+            self.raw.set_time(snap.time)
+            self.raw.set_x(snap.x)
+            self._x = snap.x.copy()
+
+    def _load_state_bytes(self, data: bytes) -> None:
+        if not self._can_serialize:
+            msg = f"FMU {self.model.folder.source.name} cannot de-serialise FMU states (canSerializeFMUState)"
+            raise CapabilityError(msg, adapter="fmu", capability="snapshot")
+        st = self.raw.deserialize(data)
+        self.raw.set_state(st)
+        self._live[uuid.uuid4().hex] = st
+        if self.interface == "me":
+            self._x = self.raw.get_x()
+
+    # --- jacobian -------------------------------------------------------------------------------------
+    def jacobian(self, inputs: Sequence[str], outputs: Sequence[str], method: str = "auto") -> Jacobian:
+        """Linearisation A, B, C, D at the current steady state (METHODS.md section 3).
+
+        Parameters
+        ----------
+        inputs
+            Input names (causality ``input``) - the columns of B and D.
+        outputs
+            Output names - the rows of C and D (outputs, states or other variables).
+        method
+            ``"auto"`` (directional derivatives when provided, else as the ``jacobian`` option),
+            ``"directional"`` or ``"fd"`` (central differences on the ME right-hand side).
+
+        Raises
+        ------
+        CapabilityError
+            Co-Simulation session, or no directional derivatives and ``jacobian`` option not ``"fd"``.
+        ValidationError
+            A name in ``inputs`` that is not an input.
+        """
+        self._check_open()
+        if self.interface != "me":
+            msg = (
+                f"FMU {self.model.folder.source.name} is open as Co-Simulation: its directional derivatives "
+                "are not steady-state gains; use the perturbation study (line-out) or open it with "
+                "interface='me'"
+            )
+            raise CapabilityError(msg, adapter="fmu", capability="jacobian")
+        if method not in {"auto", "directional", "fd"}:
+            msg = f"jacobian method {method!r} is not one of 'auto', 'directional', 'fd'"
+            raise ValidationError(msg, key="method", value=method)
+        if method == "auto":
+            method = "directional" if self.provides_directional and self.options.jacobian != "fd" else "fd"
+            if method == "fd" and self.options.jacobian not in {"fd"}:
+                msg = (
+                    f"FMU {self.model.folder.source.name} does not provide directional derivatives; open it "
+                    "with jacobian='fd' for finite-difference A, B, C, D"
+                )
+                raise CapabilityError(msg, adapter="fmu", capability="jacobian")
+        if method == "directional" and not self.provides_directional:
+            msg = f"FMU {self.model.folder.source.name} does not provide directional derivatives"
+            raise CapabilityError(msg, adapter="fmu", capability="jacobian")
+        in_els = [self._element(n) for n in inputs]
+        for el in in_els:
+            if el.kind is not Causality.INPUT:
+                names = [e.name for e in self.model.elements.values() if e.kind is Causality.INPUT]
+                msg = (
+                    f"{el.name!r} is not an input of FMU {self.model.folder.source.name} "
+                    f"(causality {el.fmi_causality!r}); inputs are {names}"
+                )
+                raise ValidationError(msg, key=el.name, variable=el.name, expected="an input")
+        out_els = [self._element(n) for n in outputs]
+        x = self._x.copy()
+        if method == "fd":
+            A, B, C, D = self._jacobian_fd(x, in_els, out_els)
+        else:
+            A, B, C, D = self._jacobian_dd(x, in_els, out_els)
+        self.raw.set_x(x)
+        return Jacobian(
+            A=A,
+            B=B,
+            C=C,
+            D=D,
+            states=[e.name for e in self.model.states],
+            inputs=list(inputs),
+            outputs=list(outputs),
+            time_unit=self.time_unit,
+        )
+
+    def _jacobian_dd(self, x: np.ndarray, ins: list[Element], outs: list[Element]) -> tuple[np.ndarray, ...]:
+        n, m, p = self.n_states, len(ins), len(outs)
+        state_pos = {e.name: i for i, e in enumerate(self.model.states)}
+        dd_out = [e for e in outs if e.fmi_causality == "output"]
+        fd_out = [e for e in outs if e.fmi_causality != "output" and e.name not in state_pos]
+        unknown = _Plan(list(self.model.derivatives) + dd_out)
+        self.raw.set_x(x)
+        A = np.zeros((n, n))
+        B = np.zeros((n, m))
+        Cdd = np.zeros((len(dd_out), n))
+        Ddd = np.zeros((len(dd_out), m))
+        for j, el in enumerate(self.model.states):
+            col = self._dd_column(el, unknown)
+            A[:, j], Cdd[:, j] = col[:n], col[n:]
+        for j, el in enumerate(ins):
+            col = self._dd_column(el, unknown)
+            B[:, j], Ddd[:, j] = col[:n], col[n:]
+        C = np.zeros((p, n))
+        D = np.zeros((p, m))
+        k_dd = {e.name: i for i, e in enumerate(dd_out)}
+        if fd_out:
+            _, _, Cfd, Dfd = self._jacobian_fd(x, ins, fd_out)
+        k_fd = {e.name: i for i, e in enumerate(fd_out)}
+        for i, e in enumerate(outs):
+            if e.name in k_dd:
+                C[i], D[i] = Cdd[k_dd[e.name]], Ddd[k_dd[e.name]]
+            elif e.name in state_pos:
+                C[i, state_pos[e.name]] = 1.0
+            else:
+                C[i], D[i] = Cfd[k_fd[e.name]], Dfd[k_fd[e.name]]
+        return A, B, C, D
+
+    def _jacobian_fd(self, x: np.ndarray, ins: list[Element], outs: list[Element]) -> tuple[np.ndarray, ...]:
+        """Central differences (step 1e-5 relative, error ~1e-10 relative)."""
+        n, m, p = self.n_states, len(ins), len(outs)
+        yplan = _Plan(outs) if outs else None
+
+        def ev(xx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            f = self._rhs(xx)
+            y = yplan.get(self.raw).copy() if yplan is not None else np.zeros(0)
+            return f, y
+
+        A = np.zeros((n, n))
+        C = np.zeros((p, n))
+        s = np.maximum(np.abs(x), self._nominal)
+        for j in range(n):
+            h = 1e-5 * s[j]
+            xp, xm = x.copy(), x.copy()
+            xp[j] += h
+            xm[j] -= h
+            fp, yp = ev(xp)
+            fm, ym = ev(xm)
+            A[:, j] = (fp - fm) / (2 * h)
+            C[:, j] = (yp - ym) / (2 * h)
+        B = np.zeros((n, m))
+        D = np.zeros((p, m))
+        for j, el in enumerate(ins):
+            plan = _Plan([el])
+            u0 = float(plan.get(self.raw)[0])
+            h = 1e-5 * max(abs(u0), 1e-3)
+            try:
+                plan.set(self.raw, np.array([u0 + h]))
+                fp, yp = ev(x)
+                plan.set(self.raw, np.array([u0 - h]))
+                fm, ym = ev(x)
+            finally:
+                plan.set(self.raw, np.array([u0]))
+            B[:, j] = (fp - fm) / (2 * h)
+            D[:, j] = (yp - ym) / (2 * h)
+        self.raw.set_x(x)
+        return A, B, C, D
+
+    def check_jacobian(self, inputs: Sequence[str], outputs: Sequence[str]) -> dict[str, float]:
+        """Cross-check directional derivatives against central finite differences.
+
+        Returns
+        -------
+        dict
+            Largest relative deviation ``max|J_dd - J_fd| / max(max|J_fd|, tiny)`` for ``"A"``, ``"B"``,
+            ``"C"``, ``"D"`` and for the steady-state gain ``"K"`` = D - C A^-1 B.
+        """
+        dd = self.jacobian(inputs, outputs, method="directional")
+        fd = self.jacobian(inputs, outputs, method="fd")
+        out = {}
+        for key in "ABCD":
+            a, b = getattr(dd, key), getattr(fd, key)
+            scale = max(float(np.max(np.abs(b))) if b.size else 0.0, 1e-300)
+            out[key] = float(np.max(np.abs(a - b)) / scale) if a.size else 0.0
+
+        def gain(j: Jacobian) -> np.ndarray:
+            return j.D - j.C @ np.linalg.solve(j.A, j.B)
+
+        try:
+            kd, kf = gain(dd), gain(fd)
+            out["K"] = float(np.max(np.abs(kd - kf) / np.maximum(np.abs(kf), 1e-300))) if kd.size else 0.0
+        except np.linalg.LinAlgError:
+            out["K"] = float("nan")
+        return out
+
+    # --- dynamic ------------------------------------------------------------------------------------
+    def start_dynamic(self, t0: float = 0.0) -> None:
+        """Begin a dynamic run at user time ``t0`` from the current state (inputs held between calls)."""
+        self._check_open()
+        self._dyn_offset = self._time - t0
+        self._dynamic = True
+
+    @property
+    def time(self) -> float:
+        """Current time in the dynamic run's clock (``t0`` of :meth:`start_dynamic` plus elapsed)."""
+        return self._time - self._dyn_offset
+
+    def advance(self, t_end: float) -> None:
+        """Integrate (ME: scipy BDF) or co-simulate (CS: doStep) to user time ``t_end``."""
+        self._check_open()
+        if not self._dynamic:
+            self.start_dynamic(0.0)
+        t_now = self.time
+        if t_end < t_now - 1e-12:
+            msg = f"advance({t_end!r}) is before the current time {t_now!r}"
+            raise ValidationError(msg, key="t_end", value=t_end)
+        if t_end <= t_now:
+            return
+        if self.interface == "cs":
+            h = self.options.dynamic_step or self.options.lineout_step or self.model.default_step or 1.0
+            while self.time < t_end - 1e-12 * max(1.0, abs(t_end)):
+                step = min(h, t_end - self.time)
+                self.raw.do_step(self._time, step)
+                self._time += step
+            return
+        from scipy.integrate import solve_ivp
+
+        def fun(_t: float, x: np.ndarray) -> np.ndarray:
+            f = self._rhs(x)
+            if not np.all(np.isfinite(f)):
+                raise _NonFinite
+            return f
+
+        jac = (lambda _t, x: self._jac_x(x)) if self.provides_directional else None
+        try:
+            sol = solve_ivp(
+                fun,
+                (t_now, t_end),
+                self._x,
+                method="BDF",
+                jac=jac,
+                rtol=self.options.rtol,
+                atol=self.options.atol,
+            )
+        except _NonFinite:
+            msg = (
+                f"FMU {self.model.folder.source.name} returned non-finite derivatives during the dynamic run"
+            )
+            raise ModelError(msg, adapter="fmu") from None
+        if not sol.success:
+            name = self.model.folder.source.name
+            msg = f"integration of FMU {name} failed at t = {sol.t[-1]:g}: {sol.message}"
+            raise ModelError(msg, adapter="fmu")
+        self._x = sol.y[:, -1].copy()
+        self._time = t_end + self._dyn_offset
+        self.raw.set_time(self._time)
+        self.raw.set_x(self._x)
+
+    # --- holdups, reopen, close ----------------------------------------------------------------------
+    def holdups(self) -> dict[str, Any]:
+        """Holdup records built from the FMU variables named in the ``holdups`` option."""
+        self._check_open()
+        if not self.options.holdups:
+            err = self._missing("holdups")
+            raise err
+        return read_holdups(self.options.holdups, self.model, self.get_array)
+
+    def reopen_spec(self) -> ReopenSpec:
+        """Recipe for a worker: the extracted folder, options, values and serialised FMU state bytes."""
+        self._check_open()
+        state = None
+        if self._can_serialize:
+            st = self.raw.get_state()
+            try:
+                state = self.raw.serialize(st)
+            finally:
+                self.raw.free_state(st)
+        opts = self.options.model_dump()
+        opts["interface"] = self.interface
+        opts["start_values"] = dict(self._fixed)
+        if self.interface == "me" and state is None:
+            opts["x0"] = [float(v) for v in self._x]
+        opts = {
+            k: v
+            for k, v in opts.items()
+            if v != FMUOptions.model_fields[k].get_default(call_default_factory=True)
+        }
+        opts["interface"] = self.interface
+        return ReopenSpec(
+            adapter="fmu",
+            ref=str(self.model.folder.path),
+            options=opts,
+            state=state,
+            values=dict(self._values),
+        )
+
+    def close(self) -> None:
+        """Free FMU states and the instance (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        raw = getattr(self, "raw", None)
+        if raw is not None:
+            self._free_live()
+            raw.free()
+
+    def __del__(self) -> None:  # pragma: no cover - best effort at interpreter exit
+        with contextlib.suppress(Exception):
+            self.close()
+
+    def __repr__(self) -> str:
+        return (
+            f"FMUSession({self.model.folder.source.name!r}, FMI {self.model.folder.fmi_version}, "
+            f"{self.interface.upper()}, {self.n_states} states)"
+        )
