@@ -1,0 +1,516 @@
+"""Disturbance cost, DC maps and the offset of uncontrolled outputs (METHODS.md section 7).
+
+With perfect control of the outputs ``y``, the inputs that cancel a disturbance ``d`` are
+``u(jw) = -P(jw)^-1 Pd(jw) d`` (Lewin 1996). The disturbance cost is ``DC = ||u||_2`` (or the
+infinity-norm) and, per manipulated variable, ``|u_k|``. With inputs scaled by their allowed
+changes, ``DC > 1`` means saturation: at ``w = 0`` an offset, at higher ``w`` a bandwidth limit.
+
+Everything is batched: ``M(jw) = -P(jw)^-1 Pd(jw)`` is solved once per frequency on the whole stack
+(``np.linalg.solve``) and applied to all directions at once (``M @ D``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from crbridge.analysis._inputs import (
+    COND_LIMIT,
+    Plant,
+    as_directions,
+    as_plant,
+    check_invertible,
+    direction_labels,
+    pinv_checked,
+    solve_checked,
+)
+from crbridge.analysis._results import FrequencyResult, frame
+from crbridge.errors import (
+    AnalysisError,
+    NonSquareError,
+    UnknownVariableError,
+    ValidationError,
+    close_matches,
+)
+
+__all__ = ["DCMap", "DisturbanceCost", "dc_map", "disturbance_cost", "uncontrolled_offset"]
+
+
+# ----------------------------------------------------------------------------------- helpers
+def _pair(P: Any, Pd: Any, w: Any) -> tuple[Plant, Plant]:
+    plant = as_plant(P, w, "P")
+    dist = as_plant(Pd, w, "Pd")
+    if plant.shape[0] != dist.shape[0]:
+        msg = (
+            f"P has {plant.shape[0]} outputs {plant.outputs} but Pd has {dist.shape[0]} {dist.outputs}; "
+            "both must describe the same outputs"
+        )
+        raise AnalysisError(msg, matrix="Pd")
+    if plant.labelled and dist.labelled and plant.outputs != dist.outputs:
+        msg = f"P and Pd have different outputs: {plant.outputs} vs {dist.outputs} (same names, same order)"
+        raise AnalysisError(msg, matrix="Pd")
+    return plant, dist
+
+
+def _output_rows(sel: Any, plant: Plant, what: str) -> list[int]:
+    items = [sel] if isinstance(sel, (str, int, np.integer)) else list(sel)
+    out = []
+    for it in items:
+        if isinstance(it, (int, np.integer)):
+            if not 0 <= int(it) < plant.shape[0]:
+                msg = f"{what} index {it} out of range for outputs {plant.outputs}"
+                raise UnknownVariableError(msg, variable=it)
+            out.append(int(it))
+        elif str(it) in plant.outputs:
+            out.append(plant.outputs.index(str(it)))
+        else:
+            matches = close_matches(str(it), plant.outputs)
+            msg = f"{what}: {it!r} is not one of the outputs {plant.outputs}" + (
+                f"; did you mean {matches}?" if matches else ""
+            )
+            raise UnknownVariableError(msg, variable=str(it), matches=matches)
+    if len(set(out)) != len(out):
+        msg = f"{what} lists an output twice: {items}"
+        raise ValidationError(msg, key=what, value=items)
+    return out
+
+
+def _cancelling_inputs(
+    plant: Plant, dist: Plant, pseudo_inverse: bool, cond_limit: float
+) -> tuple[np.ndarray, bool]:
+    """``M = -P^-1 Pd`` on the whole stack, shape ``(nw, nu, nd)``; flag for the pseudo-inverse."""
+    ny, nu = plant.shape
+    if ny == nu:
+        return -solve_checked(plant.values, dist.values, plant, cond_limit), False
+    if ny > nu:
+        msg = (
+            f"perfect control of {ny} outputs {plant.outputs} with {nu} inputs {plant.inputs} is impossible; "
+            "choose the controlled outputs (outputs=[...]) so that P is square"
+        )
+        raise NonSquareError(msg, matrix="P", shape=(ny, nu))
+    if not pseudo_inverse:
+        msg = (
+            f"P is {ny}x{nu} (more inputs than controlled outputs): the cancelling input is not unique. "
+            "Pass pseudo_inverse=True for the minimum-norm input -P^+ Pd d (flagged in the result)"
+        )
+        raise NonSquareError(msg, matrix="P", shape=(ny, nu))
+    return -(pinv_checked(plant.values, plant, cond_limit) @ dist.values), True
+
+
+def _norm(u: np.ndarray, norm: float | str, axis: int) -> np.ndarray:
+    if norm in (2, 2.0, "2"):
+        return (
+            np.sqrt(np.sum(u.real**2 + u.imag**2, axis=axis))
+            if np.iscomplexobj(u)
+            else np.linalg.norm(u, axis=axis)
+        )
+    if norm in (np.inf, "inf"):
+        return np.max(np.abs(u), axis=axis)
+    msg = f"norm must be 2 or inf, got {norm!r}"
+    raise ValidationError(msg, key="norm", value=norm)
+
+
+# ----------------------------------------------------------------------------------- results
+@dataclass(frozen=True, eq=False)
+class DisturbanceCost:
+    """Inputs that cancel disturbances and their cost.
+
+    Attributes
+    ----------
+    u
+        Cancelling inputs ``u = -P^-1 Pd d``, shape ``(nw, ndir, nu)``; complex over frequency, real
+        at steady state. Units: scaled inputs when ``P`` was scaled (1 = full allowed change).
+    w
+        Frequencies (rad/time unit) or ``None`` for steady state.
+    directions
+        Disturbance vectors, shape ``(ndir, nd)``.
+    mvs, dvs
+        Labels of the manipulated variables and disturbances.
+    norm
+        ``2`` or ``inf``: the norm of :attr:`dc`.
+    single
+        True when one disturbance vector was given (the direction axis is then squeezed).
+    flags
+        E.g. ``{"pseudo_inverse": True}`` for a plant with more inputs than outputs.
+    """
+
+    u: np.ndarray
+    w: np.ndarray | None
+    directions: np.ndarray
+    mvs: list[str]
+    dvs: list[str]
+    norm: float = 2
+    single: bool = False
+    time_unit: str = "min"
+    flags: dict[str, Any] = field(default_factory=dict)
+
+    def _squeeze(self, x: np.ndarray) -> Any:
+        if self.w is None:
+            x = x[0]
+            if self.single:
+                x = x[0]
+                return float(x) if np.ndim(x) == 0 else x
+            return x
+        return x[:, 0] if self.single else x
+
+    @property
+    def magnitude(self) -> Any:
+        """``|u_k|`` per MV: ``(nu,)``, ``(ndir, nu)``, ``(nw, nu)`` or ``(nw, ndir, nu)``."""
+        return self._squeeze(np.abs(self.u))
+
+    @property
+    def dc(self) -> Any:
+        """The disturbance cost ``||u||``: a float, ``(ndir,)``, ``(nw,)`` or ``(nw, ndir)``."""
+        return self._squeeze(_norm(self.u, self.norm, axis=-1))
+
+    @property
+    def inputs(self) -> Any:
+        """The (complex) cancelling inputs with the direction axis squeezed like :attr:`dc`."""
+        return self._squeeze(self.u)
+
+    def to_pandas(self) -> pd.DataFrame:
+        """Table of ``|u_k|`` per MV and ``DC``; rows per direction (and frequency)."""
+        mag = np.abs(self.u)
+        dc = _norm(self.u, self.norm, axis=-1)
+        labels = direction_labels(self.directions)
+        cols = [*self.mvs, "DC"]
+        data = np.concatenate([mag, dc[..., None]], axis=-1)
+        if self.w is None:
+            df = pd.DataFrame(data[0], index=pd.Index(labels, name="d"), columns=cols)
+        else:
+            idx = pd.MultiIndex.from_product([self.w, labels], names=[f"w (rad/{self.time_unit})", "d"])
+            df = pd.DataFrame(data.reshape(-1, len(cols)), index=idx, columns=cols)
+        df.attrs.update(self.flags, norm=self.norm)
+        return df
+
+    def __repr__(self) -> str:
+        return f"DisturbanceCost(norm={self.norm})\n{self.to_pandas().to_string()}"
+
+
+@dataclass(frozen=True, eq=False)
+class DCMap:
+    """Disturbance-cost map over frequency and disturbance direction.
+
+    Attributes
+    ----------
+    w
+        Frequencies, rad/time unit, shape ``(nw,)``.
+    directions
+        Disturbance vectors ``(ndir, nd)``; for two disturbances ``[cos phi, sin phi]``.
+    angles
+        Direction angles phi in degrees ``(ndir,)`` for two disturbances, else ``None``.
+    values
+        ``|u_k|`` per MV, shape ``(nw, ndir, nu)``.
+    dc
+        ``||u||`` (2- or inf-norm over the MVs), shape ``(nw, ndir)``.
+    mvs, dvs
+        Labels.
+    """
+
+    w: np.ndarray
+    directions: np.ndarray
+    angles: np.ndarray | None
+    values: np.ndarray
+    dc: np.ndarray
+    mvs: list[str]
+    dvs: list[str]
+    norm: float = 2
+    time_unit: str = "min"
+    flags: dict[str, Any] = field(default_factory=dict)
+
+    def _mv(self, mv: str | int) -> np.ndarray:
+        if mv == "DC":
+            return self.dc
+        if isinstance(mv, (int, np.integer)):
+            return self.values[:, :, int(mv)]
+        if mv not in self.mvs:
+            msg = f"{mv!r} is not one of the MVs {self.mvs} (or 'DC' for the norm)"
+            raise AnalysisError(msg, key=mv)
+        return self.values[:, :, self.mvs.index(mv)]
+
+    def __getitem__(self, mv: str | int) -> np.ndarray:
+        """``|u_mv|`` over ``(nw, ndir)``; ``"DC"`` gives the norm."""
+        return self._mv(mv)
+
+    def max(self) -> pd.Series:
+        """Largest ``|u_k|`` of each MV (and of ``DC``) over the whole map."""
+        vals = [*self.values.max(axis=(0, 1)).tolist(), float(self.dc.max())]
+        return pd.Series(vals, index=[*self.mvs, "DC"], name="max over map")
+
+    def saturates(self) -> pd.Series:
+        """True for each MV whose ``|u_k|`` exceeds 1 somewhere on the map (scaled inputs)."""
+        return self.max() > 1.0
+
+    def worst(self, mv: str | int = "DC") -> dict[str, Any]:
+        """Where ``mv`` (or the DC) is largest: ``{"w", "direction", "angle", "value"}``."""
+        z = self._mv(mv)
+        k, j = np.unravel_index(int(np.argmax(z)), z.shape)
+        return {
+            "w": float(self.w[k]),
+            "direction": self.directions[j].tolist(),
+            "angle": None if self.angles is None else float(self.angles[j]),
+            "value": float(z[k, j]),
+        }
+
+    def to_pandas(self, mv: str | int = "DC") -> pd.DataFrame:
+        """One MV (or ``"DC"``) as a table: index direction (angle in deg), columns ``w``."""
+        z = self._mv(mv).T
+        idx = (
+            pd.Index(self.angles, name="phi (deg)")
+            if self.angles is not None
+            else pd.Index(direction_labels(self.directions), name="d")
+        )
+        df = pd.DataFrame(z, index=idx, columns=pd.Index(self.w, name=f"w (rad/{self.time_unit})"))
+        df.attrs.update(self.flags, quantity=f"|u| of {mv}" if mv != "DC" else "DC")
+        return df
+
+    def plot(self, include_dc: bool = False, **kwargs: Any) -> Any:
+        """Contour maps, one panel per MV, via :func:`crbridge.plots.plot_dc_map` (``plot`` extra).
+
+        Parameters
+        ----------
+        include_dc
+            Add a panel for the norm ``DC``.
+        **kwargs
+            Passed to :func:`crbridge.plots.plot_dc_map` (``title``, ``panel_size``).
+        """
+        from crbridge import plots
+
+        if self.angles is None:
+            msg = "a DC contour map needs two disturbances (directions swept by angle); use to_pandas()"
+            raise AnalysisError(msg)
+        panels = {mv: self.values[:, :, k].T for k, mv in enumerate(self.mvs)}
+        if include_dc:
+            panels[f"DC ({self.norm}-norm)"] = self.dc.T
+        return plots.plot_dc_map(self.w, self.angles, panels, time_unit=self.time_unit, **kwargs)
+
+    def __repr__(self) -> str:
+        return (
+            f"<DCMap: {self.w.size} frequencies x {self.directions.shape[0]} directions, MVs {self.mvs}; "
+            f"max {self.max().round(4).to_dict()}>"
+        )
+
+
+# ----------------------------------------------------------------------------------- API
+def disturbance_cost(
+    P: Any,
+    Pd: Any,
+    d: Any = None,
+    w: Any = None,
+    *,
+    outputs: Any = None,
+    norm: float | str = 2,
+    pseudo_inverse: bool = False,
+    cond_limit: float = COND_LIMIT,
+) -> DisturbanceCost:
+    """Disturbance cost: inputs ``u = -P^-1 Pd d`` that cancel ``d`` under perfect control, per MV
+    ``|u_k|`` and ``DC = ||u||`` (METHODS.md section 7, Lewin 1996).
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance model (gains, DataFrames, FrequencyModels or stacks) with the same
+        outputs, preferably scaled by the allowed changes (then DC > 1 means saturation).
+    d
+        One disturbance vector ``(nd,)``, several as rows ``(ndir, nd)``, a dict
+        ``{disturbance: value}``, or ``None`` for each disturbance alone (unit vectors).
+    w
+        Frequencies, rad/time unit; ``None`` for steady state.
+    outputs
+        Controlled outputs (labels or indices) when ``P`` has more outputs than inputs; the other
+        rows are ignored here (see :func:`uncontrolled_offset`).
+    norm
+        ``2`` (default) or ``inf``.
+    pseudo_inverse
+        For more inputs than controlled outputs, use the minimum-norm input ``-P^+ Pd d`` (flagged).
+    cond_limit
+        Largest accepted condition number of ``P``.
+
+    Returns
+    -------
+    DisturbanceCost
+        ``.dc`` (float, ``(ndir,)``, ``(nw,)`` or ``(nw, ndir)``), ``.magnitude`` (``|u_k|``),
+        ``.inputs`` (complex u), ``.to_pandas()``.
+    """
+    plant, dist = _pair(P, Pd, w)
+    if outputs is not None:
+        rows = _output_rows(outputs, plant, "outputs")
+        plant, dist = plant.rows(rows), dist.rows(rows)
+    _norm(np.zeros((1, 1)), norm, axis=-1)  # validate early
+    D, single = as_directions(d, dist.inputs)
+    M, pinv = _cancelling_inputs(plant, dist, pseudo_inverse, cond_limit)
+    u = np.swapaxes(M @ D.T, -1, -2)  # (nw, ndir, nu)
+    flags = {"pseudo_inverse": True} if pinv else {}
+    return DisturbanceCost(
+        u,
+        plant.w,
+        D,
+        plant.inputs,
+        dist.inputs,
+        norm,
+        single,
+        plant.time_unit,
+        flags,  # type: ignore[arg-type]
+    )
+
+
+def dc_map(
+    P: Any,
+    Pd: Any,
+    w: Any,
+    *,
+    angles: Any = None,
+    directions: Any = None,
+    outputs: Any = None,
+    norm: float | str = 2,
+    pseudo_inverse: bool = False,
+    cond_limit: float = COND_LIMIT,
+) -> DCMap:
+    """Disturbance-cost map over ``log10 w`` x disturbance direction (METHODS.md section 7).
+
+    For two disturbances the direction is swept, ``d(phi) = [cos phi, sin phi]`` with phi from 0
+    to 180 deg (phi and phi + 180 deg give the same magnitudes); for more disturbances the
+    directions are given. The whole map is one batched computation:
+    ``|(-P(jw)^-1 Pd(jw)) @ D|``.
+
+    Parameters
+    ----------
+    P, Pd
+        FrequencyModels (or stacks with ``w``), preferably scaled by the allowed changes.
+    w
+        Frequencies, rad/time unit (include small values for the steady-state end).
+    angles
+        Direction angles in degrees for two disturbances; default ``0, 1, ..., 180``.
+    directions
+        Disturbance vectors as rows ``(ndir, nd)``; required for more than two disturbances,
+        optional for two (then ``angles`` must not be given). One disturbance: ``[[1]]``.
+    outputs
+        Controlled outputs when ``P`` has more outputs than inputs.
+    norm
+        ``2`` or ``inf`` for :attr:`DCMap.dc`.
+    pseudo_inverse
+        Allow more inputs than outputs (minimum-norm input; flagged).
+    cond_limit
+        Largest accepted condition number of ``P(jw)``.
+
+    Returns
+    -------
+    DCMap
+        ``values`` ``(nw, ndir, nu)`` = ``|u_k|``, ``dc`` ``(nw, ndir)``, ``.max()``, ``.saturates()``,
+        ``.worst()``, ``.to_pandas(mv)``, ``.plot()``.
+    """
+    plant, dist = _pair(P, Pd, w)
+    if plant.steady:
+        msg = "dc_map needs frequencies w (rad/time unit); for steady state use disturbance_cost"
+        raise AnalysisError(msg)
+    if outputs is not None:
+        rows = _output_rows(outputs, plant, "outputs")
+        plant, dist = plant.rows(rows), dist.rows(rows)
+    nd = dist.shape[1]
+    ang = None
+    if directions is not None:
+        if angles is not None:
+            msg = "give either angles (two disturbances) or directions, not both"
+            raise ValidationError(msg, key="angles")
+        D, _ = as_directions(directions, dist.inputs, "directions")
+    elif nd == 2:
+        ang = np.arange(181.0) if angles is None else np.atleast_1d(np.asarray(angles, dtype=float))
+        if ang.ndim != 1 or not np.all(np.isfinite(ang)):
+            msg = f"angles must be a finite 1-D array of degrees, got {angles!r}"
+            raise ValidationError(msg, key="angles", value=angles)
+        rad = np.deg2rad(ang)
+        D = np.column_stack([np.cos(rad), np.sin(rad)])
+    elif nd == 1:
+        D = np.ones((1, 1))
+    else:
+        msg = (
+            f"Pd has {nd} disturbances {dist.inputs}: give the directions to map as rows of "
+            f"directions=(ndir, {nd}); angles sweep only two disturbances"
+        )
+        raise ValidationError(msg, key="directions")
+    _norm(np.zeros((1, 1)), norm, axis=-1)
+    M, pinv = _cancelling_inputs(plant, dist, pseudo_inverse, cond_limit)
+    U = np.abs(np.swapaxes(M @ D.T, -1, -2))  # (nw, ndir, nu), real
+    dc = np.sqrt(np.einsum("wdk,wdk->wd", U, U)) if norm in (2, 2.0, "2") else U.max(axis=-1)
+    flags = {"pseudo_inverse": True} if pinv else {}
+    return DCMap(
+        plant.w,
+        D,
+        ang,
+        U,
+        dc,
+        plant.inputs,
+        dist.inputs,
+        norm,
+        plant.time_unit,
+        flags,  # type: ignore[arg-type]
+    )
+
+
+def uncontrolled_offset(
+    P: Any,
+    Pd: Any,
+    controlled: Any,
+    d: Any = None,
+    w: Any = None,
+    *,
+    uncontrolled: Any = None,
+    cond_limit: float = COND_LIMIT,
+) -> Any:
+    """Change of the uncontrolled outputs when the controlled ones are held perfectly:
+    ``dy2 = (Pd2 - P2 P1^-1 Pd1) d`` (METHODS.md section 7).
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance model over all outputs (gains, DataFrames, FrequencyModels, stacks).
+    controlled
+        The controlled outputs (labels or indices); ``P1`` = their rows, which must be square.
+    d
+        One disturbance vector ``(nd,)``, rows ``(ndir, nd)``, a dict, or ``None`` (each alone).
+    w
+        Frequencies, rad/time unit; ``None`` for steady state.
+    uncontrolled
+        The outputs to report (default: all others).
+    cond_limit
+        Largest accepted condition number of ``P1``.
+
+    Returns
+    -------
+    numpy.ndarray, pandas.Series, pandas.DataFrame or FrequencyResult
+        Steady state: ``(ny2,)`` (one ``d``) or ``(ndir, ny2)``, labelled as Series/DataFrame when
+        labels came in (rows = directions). With ``w``: a complex :class:`FrequencyResult`
+        ``(nw, ndir, ny2)``. Units: those of the outputs of ``Pd`` (e.g. degF).
+    """
+    plant, dist = _pair(P, Pd, w)
+    c_rows = _output_rows(controlled, plant, "controlled")
+    if uncontrolled is None:
+        u_rows = [i for i in range(plant.shape[0]) if i not in c_rows]
+    else:
+        u_rows = _output_rows(uncontrolled, plant, "uncontrolled")
+    if not u_rows:
+        msg = "there is no uncontrolled output left: every output is in 'controlled'"
+        raise ValidationError(msg, key="controlled")
+    P1, Pd1 = plant.rows(c_rows), dist.rows(c_rows)
+    if P1.shape[0] != P1.shape[1]:
+        msg = (
+            f"P1 (rows of the controlled outputs {P1.outputs}) must be square to hold them perfectly; it is "
+            f"{P1.shape[0]}x{P1.shape[1]} with inputs {P1.inputs}"
+        )
+        raise NonSquareError(msg, matrix="P1", shape=P1.shape)
+    P2, Pd2 = plant.values[:, u_rows, :], dist.values[:, u_rows, :]
+    check_invertible(P1.values, P1, cond_limit, what="P1")
+    G = Pd2 - P2 @ np.linalg.solve(P1.values, Pd1.values)  # (nw, ny2, nd)
+    D, single = as_directions(d, dist.inputs)
+    Y = np.swapaxes(G @ D.T, -1, -2)  # (nw, ndir, ny2)
+    names = [plant.outputs[i] for i in u_rows]
+    labels = direction_labels(D)
+    if plant.steady:
+        Y0 = Y[0].real if np.iscomplexobj(Y) else Y[0]
+        if single:
+            return pd.Series(Y0[0], index=names, name=labels[0]) if plant.labelled else Y0[0]
+        return frame(Y0, labels, names, plant.labelled)
+    return FrequencyResult(Y, plant.w, labels, names, "uncontrolled offset", plant.time_unit, "d", "output")

@@ -1,0 +1,266 @@
+"""PI tuning from first-order-plus-dead-time models: IMC (Rivera et al. 1986) and SIMC (METHODS.md section 8).
+
+Model ``Kp exp(-theta s) / (tau s + 1)``, time in the model's time unit (min).
+
+* IMC-PI (Rivera, Skogestad & Morari 1986): ``tau_i = tau + theta/2``, ``Kc = tau_i / (Kp lambda)``;
+  the filter time constant ``lambda`` defaults to ``max(2 theta, tau_cl)``.
+* SIMC-PI (Skogestad 2003), as an option: ``Kc = tau / (Kp (tau_c + theta))``,
+  ``tau_i = min(tau, 4 (tau_c + theta))``, ``tau_c`` defaults to ``theta``.
+
+``Kc`` carries the sign of ``Kp``. ``action`` is ``"direct"`` for a negative process gain (the
+output falls when the controller output rises, so the controller must act directly) and
+``"reverse"`` for a positive one; controllers that take ``|Kc|`` plus an action switch use
+``abs(Kc)`` and ``action``. Gains are in the units of the model (scaled or percent-of-range when
+the model is).
+
+Elements with several lags are reduced to FOPDT with Skogestad's half rule (largest lag ``tau1``,
+second ``tau2``: ``tau = tau1 + tau2/2``, ``theta_eff = theta + tau2/2 + sum(others)``); this is
+recorded in ``approximation``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+import pandas as pd
+
+from crbridge.analysis._inputs import parse_pairing
+from crbridge.errors import ValidationError
+from crbridge.lti import Element, TransferMatrix
+
+__all__ = ["PITuning", "fopdt", "imc_pi", "simc_pi"]
+
+
+@dataclass(frozen=True)
+class PITuning:
+    """PI settings for one loop.
+
+    Attributes
+    ----------
+    Kc
+        Controller gain (input units per output unit of the model), sign of ``Kp``.
+    tau_i
+        Integral time (model time unit).
+    action
+        ``"direct"`` (``Kp < 0``) or ``"reverse"`` (``Kp > 0``).
+    Kp, tau, theta
+        The FOPDT model used (gain, time constant, dead time).
+    lam
+        IMC filter time constant ``lambda`` (IMC) or ``tau_c`` (SIMC), model time unit.
+    method
+        ``"imc"`` or ``"simc"``.
+    approximation
+        How the FOPDT model was obtained (``"exact"`` or ``"half rule"``).
+    loop
+        ``"output-input"`` when tuned from a TransferMatrix pairing, else ``""``.
+    """
+
+    Kc: float
+    tau_i: float
+    action: Literal["direct", "reverse"]
+    Kp: float
+    tau: float
+    theta: float
+    lam: float
+    method: str
+    approximation: str = "exact"
+    loop: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the fields."""
+        return asdict(self)
+
+
+def fopdt(element: Element | Mapping[str, Any]) -> tuple[float, float, float, str]:
+    """First-order-plus-dead-time parameters ``(Kp, tau, theta, approximation)`` of an element.
+
+    Parameters
+    ----------
+    element
+        An :class:`~crbridge.lti.Element` or its dict form. Lags only (any number; reduced by the
+        half rule) and a dead time; a second-order lag with ``zeta >= 1`` counts as two real lags.
+        Leads, underdamped lags, unstable lags and rational elements are refused.
+    """
+    e = Element.from_dict(element)
+    if e.is_rational:
+        msg = (
+            f"{e!r}: a rational element has no FOPDT parameters here; fit Kp, tau, theta and pass an Element"
+        )
+        raise ValidationError(msg, key="element")
+    if e.lead:
+        msg = f"{e!r}: elements with leads are not reduced to FOPDT; pass Element(k, tau, theta) explicitly"
+        raise ValidationError(msg, key="element")
+    if e.k == 0:
+        msg = f"{e!r}: a zero process gain cannot be controlled"
+        raise ValidationError(msg, key="k", value=0.0)
+    lags = list(e.tau)
+    if e.second_order is not None:
+        wn, zeta = e.second_order
+        if zeta < 1:
+            msg = f"{e!r}: an underdamped second-order lag (zeta = {zeta:g} < 1) is not reduced to FOPDT"
+            raise ValidationError(msg, key="second_order", value=e.second_order)
+        root = math.sqrt(zeta * zeta - 1.0)
+        lags += [(zeta + root) / wn, (zeta - root) / wn]
+    if any(t < 0 for t in lags):
+        msg = f"{e!r}: unstable (negative) time constants are not tuned by IMC/SIMC-PI"
+        raise ValidationError(msg, key="tau", value=lags)
+    lags.sort(reverse=True)
+    if len(lags) <= 1:
+        return e.k, (lags[0] if lags else 0.0), e.theta, "exact"
+    tau = lags[0] + lags[1] / 2.0
+    theta = e.theta + lags[1] / 2.0 + sum(lags[2:])
+    return e.k, tau, theta, "half rule"
+
+
+def _action(kp: float) -> Literal["direct", "reverse"]:
+    return "direct" if kp < 0 else "reverse"
+
+
+def _one_imc(element: Any, lam: float | None, tau_cl: float | None, loop: str) -> PITuning:
+    kp, tau, theta, approx = fopdt(element)
+    if lam is None:
+        candidates = [2.0 * theta] + ([float(tau_cl)] if tau_cl is not None else [])
+        lam = max(candidates)
+    lam = float(lam)
+    if not math.isfinite(lam) or lam <= 0:
+        msg = (
+            f"loop {loop or 'model'}: lambda must be > 0 (got {lam:g}); with no dead time give tau_cl "
+            "(the desired closed-loop time constant) or lam"
+        )
+        raise ValidationError(msg, key="lam", value=lam)
+    tau_i = tau + theta / 2.0
+    if tau_i <= 0:
+        msg = f"loop {loop or 'model'}: a pure gain (tau = theta = 0) has no PI tuning; use integral control"
+        raise ValidationError(msg, key="tau", value=tau)
+    return PITuning(tau_i / (kp * lam), tau_i, _action(kp), kp, tau, theta, lam, "imc", approx, loop)
+
+
+def _one_simc(element: Any, tau_c: float | None, loop: str) -> PITuning:
+    kp, tau, theta, approx = fopdt(element)
+    tc = theta if tau_c is None else float(tau_c)
+    if not math.isfinite(tc) or tc + theta <= 0 or tc < 0:
+        msg = (
+            f"loop {loop or 'model'}: tau_c + theta must be > 0 (tau_c = {tc:g}, theta = {theta:g}); "
+            "give tau_c"
+        )
+        raise ValidationError(msg, key="tau_c", value=tc)
+    if tau <= 0:
+        msg = f"loop {loop or 'model'}: SIMC-PI needs a lag (tau > 0); got tau = {tau:g}"
+        raise ValidationError(msg, key="tau", value=tau)
+    kc = tau / (kp * (tc + theta))
+    tau_i = min(tau, 4.0 * (tc + theta))
+    return PITuning(kc, tau_i, _action(kp), kp, tau, theta, tc, "simc", approx, loop)
+
+
+def _per_loop(value: Any, loop: str, out: str, what: str) -> Any:
+    if isinstance(value, Mapping):
+        for key in (loop, out):
+            if key in value:
+                return value[key]
+        return None
+    return value
+
+
+def _table(results: list[PITuning]) -> pd.DataFrame:
+    df = pd.DataFrame([r.to_dict() for r in results]).set_index("loop")
+    df = df.rename(columns={"lam": "lambda"})
+    return df[["Kp", "tau", "theta", "lambda", "Kc", "tau_i", "action", "method", "approximation"]]
+
+
+def _loops(model: TransferMatrix, pairing: Any) -> list[tuple[str, str, Element]]:
+    perm = parse_pairing(pairing, model.outputs, model.inputs)
+    return [
+        (model.outputs[i], model.inputs[perm[i]], model.elements[i][perm[i]])
+        for i in range(len(model.outputs))
+    ]
+
+
+def imc_pi(
+    model: Any,
+    pairing: Any = None,
+    *,
+    lam: float | Mapping[str, float] | None = None,
+    tau_cl: float | Mapping[str, float] | None = None,
+    method: Literal["imc", "simc"] = "imc",
+) -> PITuning | pd.DataFrame:
+    """IMC-PI tuning by the Rivera rule (METHODS.md section 8); SIMC with ``method="simc"``.
+
+    ``tau_i = tau + theta/2``, ``Kc = tau_i / (Kp lambda)``, ``lambda = max(2 theta, tau_cl)`` unless
+    given.
+
+    Parameters
+    ----------
+    model
+        An :class:`~crbridge.lti.Element` (or its dict ``{"k", "tau", "theta"}``) for one loop, or a
+        :class:`~crbridge.lti.TransferMatrix` with a ``pairing`` for all loops.
+    pairing
+        For a TransferMatrix: ``None`` (diagonal), ``{output: input}``, one input per output,
+        ``(output, input)`` pairs or ``"output-input"`` strings.
+    lam
+        IMC filter time constant (model time unit); a number, or ``{"y-u" or output: value}``.
+        For ``method="simc"`` it is used as ``tau_c``.
+    tau_cl
+        Desired closed-loop time constant (model time unit, about 1/5 of the desired settling
+        time); ``lambda`` defaults to ``max(2 theta, tau_cl)``. Number or per-loop mapping.
+    method
+        ``"imc"`` (Rivera) or ``"simc"`` (Skogestad; see :func:`simc_pi`).
+
+    Returns
+    -------
+    PITuning or pandas.DataFrame
+        One :class:`PITuning` for an element; for a TransferMatrix a DataFrame indexed by loop
+        ``"output-input"`` with columns ``Kp, tau, theta, lambda, Kc, tau_i, action, method,
+        approximation``.
+    """
+    if method not in ("imc", "simc"):
+        msg = f"method must be 'imc' or 'simc', got {method!r}"
+        raise ValidationError(msg, key="method", value=method)
+    if isinstance(model, TransferMatrix):
+        res = []
+        for out, inp, el in _loops(model, pairing):
+            loop = f"{out}-{inp}"
+            lv = _per_loop(lam, loop, out, "lam")
+            if method == "simc":
+                res.append(_one_simc(el, lv, loop))
+            else:
+                res.append(_one_imc(el, lv, _per_loop(tau_cl, loop, out, "tau_cl"), loop))
+        return _table(res)
+    if pairing is not None:
+        msg = "pairing is only used with a TransferMatrix model"
+        raise ValidationError(msg, key="pairing", value=pairing)
+    if isinstance(lam, Mapping) or isinstance(tau_cl, Mapping):
+        msg = "per-loop lam/tau_cl mappings need a TransferMatrix model"
+        raise ValidationError(msg, key="lam")
+    if method == "simc":
+        return _one_simc(model, lam, "")  # type: ignore[arg-type]
+    return _one_imc(model, lam, tau_cl, "")  # type: ignore[arg-type]
+
+
+def simc_pi(
+    model: Any,
+    pairing: Any = None,
+    *,
+    tau_c: float | Mapping[str, float] | None = None,
+) -> PITuning | pd.DataFrame:
+    """SIMC-PI tuning (Skogestad 2003): ``Kc = tau / (Kp (tau_c + theta))``,
+    ``tau_i = min(tau, 4 (tau_c + theta))`` (METHODS.md section 8, alternative to IMC-PI).
+
+    Parameters
+    ----------
+    model
+        An :class:`~crbridge.lti.Element` (or dict) or a TransferMatrix with ``pairing``.
+    pairing
+        As for :func:`imc_pi`.
+    tau_c
+        Desired closed-loop time constant (model time unit); default ``theta`` (Skogestad's
+        recommendation for tight control). Number or per-loop mapping.
+
+    Returns
+    -------
+    PITuning or pandas.DataFrame
+        As for :func:`imc_pi`; ``lambda`` holds ``tau_c``.
+    """
+    return imc_pi(model, pairing, lam=tau_c, method="simc")
