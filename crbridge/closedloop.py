@@ -946,6 +946,12 @@ def simulate_session(session: Session, controller: DecentralizedPI, scenario: Sc
     dvs
         Disturbance inputs (default: those stepped by the scenario).
 
+    Notes
+    -----
+    The session is returned to its nominal steady state afterwards (``restore`` of a snapshot
+    taken before the run when the adapter declares ``snapshot``, otherwise the nominal inputs are
+    set again and the model re-solved), so runs can follow each other.
+
     Returns
     -------
     ClosedLoopResult
@@ -974,8 +980,18 @@ def simulate_session(session: Session, controller: DecentralizedPI, scenario: Sc
         loops.append(PILoop(lp.cv, lp.mv, lp.Kc, lp.tau_i, min(lo, 0.0), max(hi, 0.0)))
         abs_limits[lp.mv] = (u0 + loops[-1].lower, u0 + loops[-1].upper)
     ctrl = DecentralizedPI(tuple(loops), controller.anti_windup, controller.tracking_time)
-    plant.start(interval)
-    time, Y, SP, U, D, S = run_closed_loop(plant, ctrl, scenario, dt=interval, outputs=outs, dvs=dv_list)
+    caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+    snap = session.snapshot() if caps is not None and caps.snapshot else None
+    try:
+        plant.start(interval)
+        time, Y, SP, U, D, S = run_closed_loop(plant, ctrl, scenario, dt=interval, outputs=outs, dvs=dv_list)
+    finally:
+        # leave the model at its nominal steady state for the next run
+        if snap is not None:
+            session.restore(snap)
+        else:
+            session.set_array(plant.mvs + plant.dvs, np.concatenate([plant.u0, plant.d0]))
+            session.solve()
     adapter = getattr(getattr(session, "adapter", None), "name", type(session).__name__)
     return ClosedLoopResult(time, Y, SP, U, D, S, outs, ctrl.cvs, ctrl.mvs, dv_list, ctrl, scenario,
                             f"session:{adapter}", plant.nominal, getattr(session, "time_unit", "min"),

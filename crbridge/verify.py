@@ -1,0 +1,713 @@
+"""Checking a verdict: closed-loop verification of a pairing, on the low-order model and on the model itself.
+
+The short-cut C&R screening (METHODS.md section 7) recommends a pairing and predicts, through the
+disturbance cost, which disturbance directions saturate which actuators. This module checks such a
+verdict the way METHODS.md section 10 asks: decentralized PI control (pairing from the RGA,
+IMC-PI tuning of section 8, actuator limits from the input ranges, anti-windup) simulated
+
+* on the linear plant ``P(s)``, ``Pd(s)`` with exact dead times (:func:`closed_loop`,
+  :func:`verify_pairing`), and
+* on the rigorous model through a session with the ``dynamic`` capability (an FMU by
+  co-simulation, a Python ODE model), next to the linear prediction (:func:`compare_closed_loop`).
+
+The simulation core is :mod:`crbridge.closedloop`; figures are in :mod:`crbridge.plots_verify`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from crbridge.closedloop import (
+    ClosedLoopResult,
+    DecentralizedPI,
+    PILoop,
+    Scenario,
+    _elements_of,
+    _gains,
+    default_step,
+    simulate_linear,
+    simulate_session,
+)
+from crbridge.errors import (
+    AnalysisError,
+    CapabilityError,
+    NonSquareError,
+    UnknownVariableError,
+    ValidationError,
+)
+
+if TYPE_CHECKING:  # pragma: no cover
+    from crbridge.adapter import Session
+    from crbridge.lti import TransferMatrix
+
+__all__ = [
+    "Comparison",
+    "DecentralizedPI",
+    "PILoop",
+    "Scenario",
+    "VerificationReport",
+    "closed_loop",
+    "compare_closed_loop",
+    "fopdt_of",
+    "linearize",
+    "predict_saturation",
+    "tune_decentralized",
+    "verify_pairing",
+    "worst_disturbance",
+]
+
+
+# --------------------------------------------------------------------------------------------------
+# helpers on the linear model
+# --------------------------------------------------------------------------------------------------
+def _pairs(pairing: Any, P: Any) -> list[tuple[str, str]]:
+    """Normalise a pairing to a list of (cv, mv) names."""
+    _, inputs, outputs = _elements_of(P, "P")
+    if pairing is None:
+        msg = "a pairing is needed"
+        raise ValidationError(msg, key="pairing", value=None, expected="pairs (cv, mv)")
+    if isinstance(pairing, Mapping):
+        items = list(pairing.items())
+    else:
+        items = []
+        for p in pairing:
+            if isinstance(p, str):
+                cv, _, mv = p.partition("-")
+                items.append((cv, mv))
+            else:
+                cv, mv = p
+                items.append((cv, mv))
+    out = []
+    for cv, mv in items:
+        cv = outputs[cv] if isinstance(cv, (int, np.integer)) else str(cv)
+        mv = inputs[mv] if isinstance(mv, (int, np.integer)) else str(mv)
+        for name, allowed, kind in ((cv, outputs, "output"), (mv, inputs, "input")):
+            if name not in allowed:
+                from crbridge.errors import close_matches
+
+                m = close_matches(name, allowed)
+                msg = f"pairing names {name!r}, which is not an {kind} of the plant {allowed}"
+                raise UnknownVariableError(msg, variable=name, matches=m)
+        out.append((cv, mv))
+    return out
+
+
+def _pairing_from_analysis(P: Any) -> list[tuple[str, str]]:
+    """The pairing recommended by the analyser (:func:`crbridge.recommend_pairing`, METHODS.md section 7)."""
+    from crbridge import recommend_pairing
+
+    rec = recommend_pairing(P)
+    pairs = getattr(rec, "pairs", rec)
+    if isinstance(pairs, pd.DataFrame):
+        pairs = list(zip(pairs.iloc[:, 0], pairs.iloc[:, 1], strict=True))
+    return _pairs(pairs, P)
+
+
+def _gain_frame(model: Any) -> pd.DataFrame:
+    _, inputs, outputs = _elements_of(model, "model")
+    return pd.DataFrame(_gains(model), index=outputs, columns=inputs)
+
+
+def worst_disturbance(P: Any, Pd: Any, *, pairing: Any = None, ranges: Mapping[str, float] | None = None,
+                      method: str = "vertices", n_angles: int = 361) -> tuple[dict[str, float], float]:
+    """The disturbance with the largest steady-state disturbance cost (METHODS.md section 7).
+
+    ``DC(d) = || P(0)^-1 Pd(0) d ||_2`` on the square plant of the paired CVs and MVs (computed by
+    :func:`crbridge.disturbance_cost`), with inputs and disturbances scaled by their allowed changes
+    when ``ranges`` are given.
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance transfer matrices (already scaled, or pass ``ranges``).
+    pairing
+        ``[(cv, mv), ...]`` selecting the square plant (default: P as given, which must be square).
+    ranges
+        Allowed changes ``{name: change}`` of MVs and DVs used to scale the gains.
+    method
+        ``"vertices"`` (default): the worst full-scale combination, i.e. the vertex of the box
+        ``|d_j| <= 1`` with the largest DC (the DC is convex, so its maximum over the box is at a
+        vertex; e.g. ``[1, 1]`` for the Shell process). ``"sweep"``: the unit direction
+        ``[cos phi, sin phi]`` (two disturbances, ``phi`` in [0, 180) degrees) with the largest DC,
+        rescaled so that its largest component is 1.
+    n_angles
+        Number of directions for ``method="sweep"``.
+
+    Returns
+    -------
+    (dict, float)
+        The worst disturbance ``{dv: step}`` (scaled units, or DV units when ``ranges`` are given)
+        and its DC.
+    """
+    import itertools
+
+    from crbridge.analysis.disturbance import disturbance_cost
+
+    G, Gd, mvs, dvs, cvs = _square_gains(P, Pd, pairing, ranges)
+    nd = Gd.shape[1]
+    if method == "vertices":
+        D = np.array([(1.0, *signs) for signs in itertools.product((1.0, -1.0), repeat=nd - 1)])
+    elif method == "sweep":
+        if nd != 2:
+            msg = f"method='sweep' needs two disturbances; Pd has {nd} ({dvs})"
+            raise ValidationError(msg, key="Pd", value=dvs, expected="two disturbances")
+        phi = np.linspace(0.0, math.pi, n_angles, endpoint=False)
+        D = np.column_stack([np.cos(phi), np.sin(phi)])
+    else:
+        msg = f"method={method!r} is not known; expected 'vertices' or 'sweep'"
+        raise ValidationError(msg, key="method", value=method, expected="vertices|sweep")
+    cost = disturbance_cost(pd.DataFrame(G, index=cvs, columns=mvs), pd.DataFrame(Gd, index=cvs, columns=dvs),
+                            d=D)
+    dc = np.atleast_1d(np.asarray(cost.dc, dtype=float))
+    k = int(np.argmax(dc))
+    d = D[k] / np.max(np.abs(D[k]))
+    d = np.where(np.abs(d) < 1e-12, 0.0, d)
+    scale = np.array([ranges.get(n, 1.0) for n in dvs]) if ranges else np.ones(nd)
+    dc_k = float(dc[k]) if method == "vertices" else float(dc[k] * np.max(np.abs(D[k])) ** -1)
+    return dict(zip(dvs, map(float, d * scale), strict=True)), dc_k
+
+
+def _square_gains(P: Any, Pd: Any, pairing: Any, ranges: Mapping[str, float] | None,
+                  ) -> tuple[np.ndarray, np.ndarray, list[str], list[str], list[str]]:
+    Gf = _gain_frame(P)
+    Gdf = _gain_frame(Pd)
+    if pairing is None:
+        if Gf.shape[0] != Gf.shape[1]:
+            msg = f"the plant is {Gf.shape[0]}x{Gf.shape[1]}; give a pairing to select a square plant"
+            raise NonSquareError(msg, shape=Gf.shape)
+        pairs = list(zip(Gf.index, Gf.columns, strict=True))
+    else:
+        pairs = _pairs(pairing, P)
+    cvs = [c for c, _ in pairs]
+    mvs = [m for _, m in pairs]
+    G = Gf.loc[cvs, mvs].to_numpy(dtype=float)
+    Gd = Gdf.loc[cvs].to_numpy(dtype=float)
+    dvs = list(Gdf.columns)
+    if ranges:
+        G = G * np.array([ranges.get(m, 1.0) for m in mvs])
+        Gd = Gd * np.array([ranges.get(d, 1.0) for d in dvs])
+    return G, Gd, mvs, dvs, cvs
+
+
+def predict_saturation(P: Any, Pd: Any, disturbance: Mapping[str, float], *,
+                       limits: Mapping[str, tuple[float, float] | float], pairing: Any = None,
+                       ) -> pd.DataFrame:
+    """Steady-state MV moves that cancel a disturbance, against the actuator limits (METHODS.md section 7).
+
+    With perfect control of the paired CVs, ``u = -P(0)^-1 Pd(0) d``; an MV whose move leaves its
+    limits saturates (an offset remains). This is the ``omega = 0`` disturbance-cost verdict per MV.
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance models (model units).
+    disturbance
+        The disturbance step ``{dv: change}`` (DV units).
+    limits
+        ``{mv: (lower, upper)}`` deviation limits or ``{mv: allowed_change}`` (MV units).
+    pairing
+        Selects the square plant (default: P square as given).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index MV; columns ``required_move`` (MV units), ``lower``, ``upper``, ``scaled_move``
+        (move divided by the limit on its side: > 1 means saturation) and ``saturates`` (bool).
+    """
+    from crbridge.analysis.disturbance import disturbance_cost
+
+    G, Gd, mvs, dvs, cvs = _square_gains(P, Pd, pairing, None)
+    unknown = [k for k in disturbance if k not in dvs]
+    if unknown:
+        msg = f"disturbance {unknown} not among the disturbances of Pd {dvs}"
+        raise UnknownVariableError(msg, variable=unknown[0])
+    d = np.array([float(disturbance.get(n, 0.0)) for n in dvs])
+    cost = disturbance_cost(pd.DataFrame(G, index=cvs, columns=mvs),
+                            pd.DataFrame(Gd, index=cvs, columns=dvs), d=d)
+    u = np.real(np.asarray(cost.inputs, dtype=complex)).reshape(-1)
+    rows = {}
+    for mv, du in zip(mvs, u, strict=True):
+        if mv not in limits:
+            msg = f"no limits for MV {mv!r}; give its allowed change or (lower, upper)"
+            raise ValidationError(msg, key=mv, value=None, expected="limits for every paired MV")
+        spec = limits[mv]
+        lo, hi = (-float(spec), float(spec)) if np.ndim(spec) == 0 else (float(spec[0]), float(spec[1]))
+        side = hi if du >= 0 else lo
+        scaled = abs(du / side) if side != 0 else math.inf if du != 0 else 0.0
+        rows[mv] = {"required_move": float(du), "lower": lo, "upper": hi, "scaled_move": float(scaled),
+                    "saturates": bool(scaled > 1.0)}
+    return pd.DataFrame.from_dict(rows, orient="index")
+
+
+# --------------------------------------------------------------------------------------------------
+# tuning
+# --------------------------------------------------------------------------------------------------
+def fopdt_of(element: Any, where: str = "element") -> tuple[float, float, float]:
+    """First-order-plus-dead-time approximation ``(Kp, tau, theta)`` of an element (METHODS.md section 8).
+
+    An element already in FOPDT form is returned as is. Otherwise the rational part is reduced by
+    Skogestad's half rule: the time constants of the real poles sorted, ``tau = tau1 + tau2/2``,
+    ``theta = theta0 + tau2/2 + sum(tau3...)``; a left-half-plane lead ``T`` is first cancelled
+    against the lag closest to it (``tau_k - T``, dropped if not positive, so pole-zero pairs of
+    a non-minimal realisation cancel exactly), a right-half-plane zero (inverse response, time
+    constant ``T``) adds ``T`` to the dead time.
+
+    Parameters
+    ----------
+    element
+        A :class:`crbridge.lti.Element` (``.tf()``, ``.theta``).
+    where
+        Label used in error messages.
+
+    Returns
+    -------
+    (float, float, float)
+        Gain (output units per input unit), time constant and dead time (time unit).
+    """
+    theta0 = float(getattr(element, "theta", 0.0) or 0.0)
+    num, den = element.tf()
+    num = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    if num.size == 0 or den.size == 0 or den[-1] == 0 or num[-1] == 0:
+        msg = f"element {where} has no finite non-zero steady-state gain; it cannot be tuned by IMC-PI"
+        raise AnalysisError(msg, element=where)
+    kp = float(num[-1] / den[-1])
+    poles = np.roots(den) if den.size > 1 else np.zeros(0)
+    zeros = np.roots(num) if num.size > 1 else np.zeros(0)
+    if np.any(poles.real >= 0):
+        msg = f"element {where} is not open-loop stable (poles {poles}); IMC-PI tuning needs a stable element"
+        raise AnalysisError(msg, element=where)
+    lags = sorted((float(-1.0 / p.real) for p in poles), reverse=True)  # complex pairs: two equal lags
+    extra = 0.0
+    for z in zeros:
+        if z.real > 0:
+            extra += float(1.0 / z.real)  # inverse response: its time constant acts like dead time
+        elif z.real < 0 and lags:
+            T = float(-1.0 / z.real)
+            # a lead cancels the lag closest to it (exactly, for pole-zero pairs of a non-minimal
+            # state-space realisation); what is left of that lag is kept
+            k = int(np.argmin([abs(lag - T) for lag in lags]))
+            rest = lags[k] - T
+            if rest > 1e-9 * max(lags[k], 1e-300):
+                lags[k] = rest
+            else:
+                lags.pop(k)
+            lags.sort(reverse=True)
+    if not lags:
+        return kp, 0.0, theta0 + extra
+    tau = lags[0] + (lags[1] / 2 if len(lags) > 1 else 0.0)
+    theta = theta0 + extra + (lags[1] / 2 if len(lags) > 1 else 0.0) + sum(lags[2:])
+    return kp, float(tau), float(theta)
+
+
+def _imc_loop(element: Any, *, lam: float | None, lam_factor: float, where: str) -> tuple[float, float]:
+    """IMC-PI settings ``(Kc, tau_i)`` of one element (METHODS.md section 8)."""
+    kp, tau, theta = fopdt_of(element, where)
+    if lam is None:
+        lam = lam_factor * theta
+    if not (lam is not None and math.isfinite(lam) and lam > 0):
+        msg = (f"loop {where}: the IMC filter time constant lambda must be > 0 (got {lam!r}; the element has "
+               f"dead time {theta:g}, so lambda = {lam_factor:g} theta is zero): give lam explicitly")
+        raise ValidationError(msg, key="lam", value=lam, expected="> 0")
+    tau_i = tau + theta / 2.0
+    if tau_i <= 0:
+        msg = f"loop {where}: the element has no lag (tau = 0, theta = 0); IMC-PI gives no integral time"
+        raise AnalysisError(msg, element=where)
+    return tau_i / (kp * lam), tau_i
+
+
+def tune_decentralized(P: Any, pairing: Any = None, *, lam: float | Mapping[str, float] | None = None,
+                       lam_factor: float = 2.0,
+                       limits: Mapping[str, tuple[float, float] | float] | None = None,
+                       anti_windup: str = "conditional") -> DecentralizedPI:
+    """IMC-PI controllers for a pairing (METHODS.md section 8).
+
+    Each loop is tuned on its diagonal element ``p(cv, mv)`` with :func:`crbridge.imc_pi`
+    (``tau_i = tau + theta/2``, ``Kc = tau_i / (Kp lambda)``; a negative gain gives a direct-acting,
+    negative ``Kc``).
+
+    Parameters
+    ----------
+    P
+        Plant transfer matrix.
+    pairing
+        ``[(cv, mv), ...]`` (names or indices), ``{cv: mv}`` or ``["cv-mv", ...]``; default: the
+        pairing recommended by :func:`crbridge.recommend_pairing`.
+    lam
+        IMC filter time constant (plant time unit), one value or ``{cv: lam}``; default
+        ``lam_factor x theta`` of each loop's element (METHODS.md section 8: lambda = 2 theta).
+    lam_factor
+        Multiple of the dead time used when ``lam`` is not given.
+    limits
+        Actuator limits ``{mv: (lower, upper)}`` (deviations) or ``{mv: allowed_change}``.
+    anti_windup
+        ``"conditional"``, ``"back_calculation"`` or ``"none"``.
+
+    Returns
+    -------
+    DecentralizedPI
+    """
+    pairs = _pairs(pairing, P) if pairing is not None else _pairing_from_analysis(P)
+    loops = []
+    for cv, mv in pairs:
+        el = P.element(cv, mv) if hasattr(P, "element") else P[cv, mv]
+        lam_cv = lam.get(cv) if isinstance(lam, Mapping) else lam
+        Kc, tau_i = _imc_loop(el, lam=lam_cv, lam_factor=lam_factor, where=f"{cv}-{mv}")
+        lo, hi = -math.inf, math.inf
+        if limits is not None and mv in limits:
+            spec = limits[mv]
+            lo, hi = (-float(spec), float(spec)) if np.ndim(spec) == 0 else (float(spec[0]), float(spec[1]))
+        loops.append(PILoop(cv, mv, Kc, tau_i, lo, hi))
+    return DecentralizedPI(tuple(loops), anti_windup)  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------------
+# linear closed loop
+# --------------------------------------------------------------------------------------------------
+def closed_loop(P: TransferMatrix, controller: DecentralizedPI, scenario: Scenario, *,
+                Pd: TransferMatrix | None = None, dt: float | None = None) -> ClosedLoopResult:
+    """Closed-loop response of the linear plant with exact dead times (METHODS.md sections 8, 10).
+
+    Parameters
+    ----------
+    P
+        Plant transfer matrix (outputs x MVs, plant units).
+    controller
+        Decentralized PI controllers with limits (:class:`DecentralizedPI`,
+        :func:`tune_decentralized`).
+    scenario
+        Set-point and disturbance steps (:class:`Scenario`).
+    Pd
+        Disturbance transfer matrix (outputs x DVs).
+    dt
+        Simulation step (plant time unit); default: a twentieth of the fastest time constant.
+
+    Returns
+    -------
+    ClosedLoopResult
+        Time series (``.to_pandas()``), per-loop metrics (``.metrics``), ``.plot()``.
+    """
+    return simulate_linear(P, controller, scenario, Pd=Pd, dt=dt)
+
+
+@dataclass
+class VerificationReport:
+    """Closed-loop check of a pairing on the linear model, one run per scenario.
+
+    Attributes
+    ----------
+    controller
+        The PI controllers used.
+    results
+        ``{scenario name: ClosedLoopResult}``.
+    predictions
+        ``{scenario name: predict_saturation table}`` for the disturbance scenarios (empty when
+        limits or Pd are missing).
+    worst_direction
+        The worst disturbance direction found by the DC sweep and its DC, or ``None``.
+    """
+
+    controller: DecentralizedPI
+    results: dict[str, ClosedLoopResult]
+    predictions: dict[str, pd.DataFrame] = field(default_factory=dict)
+    worst_direction: tuple[dict[str, float], float] | None = None
+
+    def metrics_table(self, band_rel: float = 0.05, band_abs: float | Mapping[str, float] | None = None,
+                      ) -> pd.DataFrame:
+        """Metrics of every scenario; index ``(scenario, loop)``."""
+        return pd.concat({k: r.metrics_table(band_rel, band_abs) for k, r in self.results.items()},
+                         names=["scenario", "loop"])
+
+    @property
+    def metrics(self) -> pd.DataFrame:
+        """Metrics of every scenario with the default band."""
+        return self.metrics_table()
+
+    def to_pandas(self) -> pd.DataFrame:
+        """Time series of every scenario; columns ``(scenario, signal, variable)``."""
+        return pd.concat({k: r.to_pandas() for k, r in self.results.items()}, axis=1, names=["scenario"])
+
+    def plot(self, scenarios: Sequence[str] | None = None, **kwargs: Any) -> Any:
+        """Overlay the chosen scenarios (default all) in one verification figure."""
+        from crbridge.plots_verify import plot_closed_loop
+
+        names = list(scenarios) if scenarios is not None else list(self.results)
+        return plot_closed_loop([self.results[n] for n in names], **kwargs)
+
+
+def verify_pairing(P: TransferMatrix, Pd: TransferMatrix | None = None, *, pairing: Any = None,
+                   controller: DecentralizedPI | None = None, lam: float | Mapping[str, float] | None = None,
+                   limits: Mapping[str, tuple[float, float] | float] | None = None,
+                   scenarios: Sequence[Scenario] | None = None, worst_case: bool = True,
+                   t_end: float | None = None, dt: float | None = None) -> VerificationReport:
+    """Check a pairing by closed-loop simulation of the linear model (METHODS.md sections 7, 8, 10).
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance transfer matrices.
+    pairing
+        ``[(cv, mv), ...]``; default from :func:`crbridge.recommend_pairing`.
+    controller
+        Ready-made controllers (user tuning); default :func:`tune_decentralized` (IMC-PI,
+        lambda = 2 theta unless ``lam`` is given).
+    lam
+        IMC filter time constant(s) for the default tuning.
+    limits
+        MV limits ``{mv: (lower, upper)}`` or ``{mv: allowed_change}`` (for scaled inputs,
+        ``1``); applied to the controllers.
+    scenarios
+        The runs; default: a full-scale step of each disturbance alone, plus (``worst_case``) the
+        worst two-disturbance direction from the DC sweep, or without ``Pd`` a unit set-point
+        step of each CV.
+    worst_case
+        Add the worst disturbance direction (two disturbances only).
+    t_end
+        Run length for the default scenarios; default ``8 max(tau_i) + 4 max(theta)``.
+    dt
+        Simulation step.
+
+    Returns
+    -------
+    VerificationReport
+    """
+    ctrl = controller if controller is not None else tune_decentralized(P, pairing, lam=lam)
+    if limits is not None:
+        ctrl = ctrl.with_limits(limits)
+    worst = None
+    if scenarios is None:
+        if t_end is None:
+            thetas = [float(getattr(P.element(lp.cv, lp.mv), "theta", 0.0)) for lp in ctrl.loops]
+            tis = [lp.tau_i for lp in ctrl.loops if math.isfinite(lp.tau_i)]
+            t_end = 8.0 * max(tis or [10.0]) + 4.0 * max(thetas or [0.0])
+        scen: list[Scenario] = []
+        if Pd is not None:
+            _, dvs, _ = _elements_of(Pd, "Pd")
+            scen += [Scenario(disturbances={d: 1.0}, t_end=t_end) for d in dvs]
+            if worst_case and len(dvs) == 2:
+                worst = worst_disturbance(P, Pd, pairing=[(lp.cv, lp.mv) for lp in ctrl.loops])
+                label = ", ".join(f"{k} {v:+.3g}" for k, v in worst[0].items())
+                scen.append(Scenario(disturbances=worst[0], t_end=t_end, name=f"worst direction {label}"))
+        else:
+            scen += [Scenario(setpoints={lp.cv: 1.0}, t_end=t_end) for lp in ctrl.loops]
+    else:
+        scen = list(scenarios)
+    results = {}
+    predictions = {}
+    lims = {lp.mv: (lp.lower, lp.upper) for lp in ctrl.loops}
+    for sc in scen:
+        if sc.name in results:
+            msg = f"two scenarios are called {sc.name!r}; give them distinct names"
+            raise ValidationError(msg, key="scenarios", value=sc.name, expected="unique names")
+        results[sc.name] = closed_loop(P, ctrl, sc, Pd=Pd, dt=dt)
+        if Pd is not None and sc.disturbances:
+            predictions[sc.name] = predict_saturation(P, Pd, sc.disturbances, limits=lims,
+                                                      pairing=[(lp.cv, lp.mv) for lp in ctrl.loops])
+    return VerificationReport(ctrl, results, predictions, worst)
+
+
+# --------------------------------------------------------------------------------------------------
+# rigorous closed loop next to the linear prediction
+# --------------------------------------------------------------------------------------------------
+def linearize(session: Session, mvs: Sequence[str], cvs: Sequence[str], dvs: Sequence[str] = ()
+              ) -> tuple[TransferMatrix, TransferMatrix | None]:
+    """Exact linear model ``P(s)``, ``Pd(s)`` of a session at its steady state (METHODS.md section 3).
+
+    Uses :meth:`Session.jacobian` (adapters that declare the ``jacobian`` capability) and
+    :meth:`crbridge.lti.TransferMatrix.from_state_space`.
+
+    Parameters
+    ----------
+    session
+        An open session (solved to the nominal steady state here).
+    mvs, cvs, dvs
+        Manipulated inputs, controlled outputs and disturbance inputs (variable names).
+
+    Returns
+    -------
+    (TransferMatrix, TransferMatrix or None)
+        ``P`` (cvs x mvs) and ``Pd`` (cvs x dvs, ``None`` without dvs), model units.
+    """
+    from crbridge.lti import TransferMatrix
+
+    caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+    if caps is not None and not caps.jacobian:
+        name = getattr(session.adapter, "name", type(session).__name__)
+        msg = (f"adapter {name!r} does not declare the 'jacobian' capability; build P(s), Pd(s) another way "
+               "(study + heuristics + Flowsheet, or TransferMatrix.from_state_space) and pass them in")
+        raise CapabilityError(msg, adapter=name, capability="jacobian")
+    session.solve()
+    ins = [*mvs, *dvs]
+    J = session.jacobian(ins, list(cvs))
+    nu = len(mvs)
+    P = TransferMatrix.from_state_space(J.A, J.B[:, :nu], J.C, J.D[:, :nu], inputs=list(mvs),
+                                        outputs=list(cvs))
+    Pd = None
+    if dvs:
+        Pd = TransferMatrix.from_state_space(J.A, J.B[:, nu:], J.C, J.D[:, nu:], inputs=list(dvs),
+                                             outputs=list(cvs))
+    return P, Pd
+
+
+@dataclass
+class Comparison:
+    """The linear prediction and the rigorous response of the same closed loop, side by side.
+
+    Attributes
+    ----------
+    linear
+        Run on the linear model (deviations; ``nominal`` copied from the rigorous run).
+    rigorous
+        Run on the session (FMU or Python model).
+    prediction
+        Steady-state saturation prediction for the scenario's disturbance
+        (:func:`predict_saturation`), or an empty frame.
+    """
+
+    linear: ClosedLoopResult
+    rigorous: ClosedLoopResult
+    prediction: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+    def metrics_table(self, band_rel: float = 0.05, band_abs: float | Mapping[str, float] | None = None,
+                      ) -> pd.DataFrame:
+        """Metrics of both runs; index ``(model, loop)`` with model ``"linear"`` / ``"rigorous"``."""
+        return pd.concat({"linear": self.linear.metrics_table(band_rel, band_abs),
+                          "rigorous": self.rigorous.metrics_table(band_rel, band_abs)},
+                         names=["model", "loop"])
+
+    @property
+    def metrics(self) -> pd.DataFrame:
+        """Metrics of both runs with the default band (the same reference for both)."""
+        return self.metrics_table()
+
+    def to_pandas(self, absolute: bool = False) -> pd.DataFrame:
+        """Both time series; columns ``(model, signal, variable)``."""
+        return pd.concat({"linear": self.linear.to_pandas(absolute),
+                          "rigorous": self.rigorous.to_pandas(absolute)}, axis=1, names=["model"])
+
+    def saturation(self, tail: float = 0.05) -> pd.DataFrame:
+        """Per MV: the steady-state prediction of the DC analysis against both simulations.
+
+        Parameters
+        ----------
+        tail
+            Fraction of the run at its end that counts as "steady": an MV saturated during all of
+            it is saturated at steady state (the disturbance cost at omega = 0 predicts exactly
+            that: an offset remains).
+
+        Returns
+        -------
+        pandas.DataFrame
+            Index MV; columns ``predicted`` (DC analysis: saturation at steady state, ``None``
+            without a prediction), ``scaled_move`` (required move / limit), ``linear`` and
+            ``rigorous`` (saturated at the end of the run), ``linear_time_saturated`` and
+            ``rigorous_time_saturated`` (including transient saturation), ``agree`` (prediction
+            vs rigorous simulation).
+        """
+        rows = {}
+        lin_m = self.linear.metrics
+        rig_m = self.rigorous.metrics
+        for lp in self.rigorous.controller.loops:
+            has = not self.prediction.empty and lp.mv in self.prediction.index
+            pred = bool(self.prediction.loc[lp.mv, "saturates"]) if has else None
+            scaled = float(self.prediction.loc[lp.mv, "scaled_move"]) if has else float("nan")
+            end_lin = _saturated_at_end(self.linear, lp.mv, tail)
+            end_rig = _saturated_at_end(self.rigorous, lp.mv, tail)
+            rows[lp.mv] = {
+                "predicted": pred,
+                "scaled_move": scaled,
+                "linear": end_lin,
+                "rigorous": end_rig,
+                "linear_time_saturated": float(lin_m.loc[lp.name, "time_saturated"]),
+                "rigorous_time_saturated": float(rig_m.loc[lp.name, "time_saturated"]),
+                "agree": (pred == end_rig) if pred is not None else None,
+            }
+        return pd.DataFrame.from_dict(rows, orient="index")
+
+    def summary(self) -> str:
+        """One sentence per MV: does the DC prediction of saturation agree with the rigorous simulation?"""
+        lines = []
+        unit = self.rigorous.time_unit
+        for mv, row in self.saturation().iterrows():
+            rig = "ends saturated" if row["rigorous"] else "ends inside its limits"
+            trans = (f" (at a limit for {row['rigorous_time_saturated']:.3g} {unit} in all)"
+                     if row["rigorous_time_saturated"] > 0 else "")
+            if row["predicted"] is None:
+                lines.append(f"{mv}: {rig} in the rigorous simulation{trans}; no steady-state prediction.")
+                continue
+            pred = "saturation" if row["predicted"] else "no saturation"
+            verdict = "agree" if row["agree"] else "DISAGREE"
+            lines.append(f"{mv}: the DC analysis predicts {pred} at steady state (required move "
+                         f"{row['scaled_move']:.2f} of the limit); in the rigorous simulation it "
+                         f"{rig}{trans}: prediction and simulation {verdict}.")
+        return "\n".join(lines)
+
+    def plot(self, **kwargs: Any) -> Any:
+        """Overlay both runs (:func:`crbridge.plots_verify.plot_comparison`)."""
+        from crbridge.plots_verify import plot_comparison
+
+        return plot_comparison(self, **kwargs)
+
+
+def _saturated_at_end(res: ClosedLoopResult, mv: str, tail: float) -> bool:
+    j = res.mvs.index(mv)
+    t = res.time
+    sel = t >= t[-1] - tail * (t[-1] - t[0])
+    return bool(res.saturated[sel, j].all())
+
+
+def compare_closed_loop(session: Session, P: TransferMatrix, controller: DecentralizedPI, scenario: Scenario,
+                        *, Pd: TransferMatrix | None = None, interval: float | None = None,
+                        dt: float | None = None, outputs: Sequence[str] | None = None) -> Comparison:
+    """Run the same PI controllers on the linear model and on the rigorous model (METHODS.md section 10).
+
+    Parameters
+    ----------
+    session
+        Open session with the ``dynamic`` capability (FMU co-simulation, Python ODE model); its
+        variable names must match the labels of ``P`` / ``Pd``.
+    P, Pd
+        Linear model of the same plant in model units (e.g. from :func:`linearize`).
+    controller
+        The PI controllers (model units); their limits (deviations) are intersected with the MVs'
+        declared bounds in the rigorous run, and the same intersected limits are used on the linear
+        model so that both runs see the same actuators.
+    scenario
+        Steps (model units) and run length.
+    interval
+        Control interval of the rigorous run (model time unit); default the larger of the linear
+        simulation step and ``t_end / 1000``.
+    dt
+        Step of the linear simulation (default: :func:`crbridge.closedloop.default_step`).
+    outputs
+        Extra outputs to record in the rigorous run.
+
+    Returns
+    -------
+    Comparison
+        ``.linear`` and ``.rigorous`` results, ``.metrics`` side by side, ``.saturation()`` and
+        ``.summary()`` (prediction vs simulation), ``.plot()``.
+    """
+    h = dt if dt is not None else default_step(P, Pd, scenario.t_end)
+    step = interval if interval is not None else max(h, scenario.t_end / 1000.0)
+    dvs = list(_elements_of(Pd, "Pd")[1]) if Pd is not None else list(scenario.disturbances)
+    rig = simulate_session(session, controller, scenario, interval=step, outputs=outputs, dvs=dvs)
+    lin = simulate_linear(P, rig.controller, scenario, Pd=Pd, dt=h)
+    lin.nominal = {k: v for k, v in rig.nominal.items() if k in set(lin.outputs + lin.mvs + lin.dvs)}
+    lin.abs_limits = dict(rig.abs_limits)
+    rig.reference = dict(lin.reference)  # the same settling band for both runs
+    prediction = pd.DataFrame()
+    if Pd is not None and scenario.disturbances:
+        try:
+            lims = {lp.mv: (lp.lower, lp.upper) for lp in rig.controller.loops}
+            prediction = predict_saturation(P, Pd, scenario.disturbances, limits=lims,
+                                            pairing=[(lp.cv, lp.mv) for lp in rig.controller.loops])
+        except AnalysisError:
+            prediction = pd.DataFrame()
+    return Comparison(lin, rig, prediction)
