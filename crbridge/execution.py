@@ -247,11 +247,15 @@ def spec_key(spec: ReopenSpec) -> str:
 
 def open_from_spec(spec: ReopenSpec) -> Session:
     """Open a session in a worker from a :class:`ReopenSpec` (values set, state restored)."""
+    if not (spec.adapter and ":" in spec.adapter):
+        from crbridge.plugins import reopen
+
+        return reopen(spec)
     session = open_session(spec.ref, spec.adapter, dict(spec.options))
     if spec.values:
         session.set_values(dict(spec.values))
     if spec.state is not None:
-        session.restore(spec.state)
+        session.restore(pickle.loads(spec.state))  # same convention as crbridge.plugins.reopen
     return session
 
 

@@ -167,16 +167,18 @@ def _prepare(
         bad = [n for n, v in zip(out_names, y0, strict=True) if not np.isfinite(v)]
         msg = f"non-finite nominal output(s) {bad}{where}"
         raise ConvergenceError(msg, outputs=bad)
-    scale = np.array(
-        [
-            o.span if o.span is not None else (abs(v) if v != 0 else 1.0)
-            for o, v in zip(outputs, y0, strict=True)
-        ]
-    )
+    scale = np.array([_output_scale(o, v) for o, v in zip(outputs, y0, strict=True)])
     floor = steps.precision_factor * steps.solver_tol * scale
     caps = _capabilities(session)
     snapshot = session.snapshot() if caps.snapshot else None
     return _Context(label, session, caps, ins, out_names, y0, floor, snapshot, info.n_evaluations)
+
+
+def _output_scale(out: OutputSpec, y0: float) -> float:
+    """Output scale: the span when numeric, else |y*| (1 when y* = 0)."""
+    if isinstance(out.span, float | int) and not isinstance(out.span, bool):
+        return float(out.span)
+    return abs(y0) if y0 != 0 else 1.0
 
 
 # --- step control ------------------------------------------------------------------------------------
@@ -683,6 +685,12 @@ def run_study(
     return result
 
 
+def _output_specs(study: Study, label: str) -> list[OutputSpec]:
+    if not label:
+        return list(study.controlled)
+    return list(next(p.outputs for p in study.parts if p.name == label))
+
+
 def _assemble(
     study: Study,
     ctx: _Context,
@@ -731,6 +739,10 @@ def _assemble(
         nominal_inputs={i.name: i.nominal for i in ctx.inputs},
         nominal_outputs={n: float(v) for n, v in zip(ctx.outputs, ctx.y0, strict=True)},
         allowed_change={i.name: i.allowed_change for i in ctx.inputs},
+        output_scale={
+            o.name: (_output_scale(o, float(v)) if o.span is not None else 1.0)
+            for o, v in zip(_output_specs(study, ctx.label), ctx.y0, strict=True)
+        },
         columns=cols,
         holdups=holdups,
         jacobian=jac,

@@ -156,6 +156,8 @@ class StudyResult:
         Nominal values (model units).
     allowed_change
         Allowed change of each input (model units).
+    output_scale
+        Presentation scale of each output (the ``span`` of the study, |y*| for ``"nominal"``, else 1).
     columns
         :class:`ColumnDiagnostics` per input (manipulated first, then disturbances).
     holdups
@@ -179,6 +181,7 @@ class StudyResult:
     nominal_outputs: dict[str, float]
     allowed_change: dict[str, float]
     columns: list[ColumnDiagnostics]
+    output_scale: dict[str, float] = field(default_factory=dict)
     holdups: dict[str, Any] = field(default_factory=dict)
     jacobian: dict[str, Any] | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
@@ -220,6 +223,23 @@ class StudyResult:
     def Pd_scaled(self) -> pd.DataFrame:
         """Scaled Pd(0): column j times Δd_j,max."""
         return self._gain_frame(self.disturbances, scaled=True)
+
+    @property
+    def P_fully_scaled(self) -> pd.DataFrame:
+        """P(0) with inputs scaled by Δu_max and rows divided by the output scale (presentation form).
+
+        With ``span = "nominal"`` this is the state-scaled gain of METHODS.md section 3 (e.g. the
+        PG CSTR's −0.552).
+        """
+        return self._gain_frame(self.manipulated, scaled=True).div(self._row_scale(), axis=0)
+
+    @property
+    def Pd_fully_scaled(self) -> pd.DataFrame:
+        """Pd(0) with inputs scaled and rows divided by the output scale."""
+        return self._gain_frame(self.disturbances, scaled=True).div(self._row_scale(), axis=0)
+
+    def _row_scale(self) -> pd.Series:
+        return pd.Series([self.output_scale.get(o, 1.0) for o in self.outputs], index=self.outputs)
 
     def gains(self, scaled: bool = False) -> pd.DataFrame:
         """All columns (manipulated, then disturbances), unscaled or scaled."""
@@ -416,6 +436,7 @@ class StudyResult:
             "nominal_inputs": _enc(dict(self.nominal_inputs)),
             "nominal_outputs": _enc(dict(self.nominal_outputs)),
             "allowed_change": _enc(dict(self.allowed_change)),
+            "output_scale": _enc(dict(self.output_scale)),
             "columns": [c.to_dict() for c in self.columns],
             "holdups": {k: v.model_dump(mode="json") for k, v in self.holdups.items()},
             "jacobian": None if self.jacobian is None else _enc(self.jacobian),
@@ -468,6 +489,7 @@ class StudyResult:
             nominal_inputs={k: _dec_float(v) for k, v in d["nominal_inputs"].items()},
             nominal_outputs={k: _dec_float(v) for k, v in d["nominal_outputs"].items()},
             allowed_change={k: _dec_float(v) for k, v in d["allowed_change"].items()},
+            output_scale={k: _dec_float(v) for k, v in d.get("output_scale", {}).items()},
             columns=[ColumnDiagnostics.from_dict(c) for c in d["columns"]],
             holdups=holdups,
             jacobian=jac,

@@ -7,9 +7,11 @@ and allowed change (the input scaling of METHODS.md section 2), optional compone
 (METHODS.md section 5, "Component-part model") and the options of the perturbation engine
 (METHODS.md section 4).
 
-Build one from Python, a dict (:meth:`Study.from_dict`) or a TOML file (:meth:`Study.from_toml`);
-every validation problem becomes a :class:`crbridge.errors.ValidationError` whose message names the
-key path (``manipulated[0].allowed_change``), the value given and what was expected.
+Build one from a dict (:meth:`Study.from_dict`) or a TOML file (:meth:`Study.from_toml`): every
+validation problem becomes a :class:`crbridge.errors.ValidationError` whose message names the key
+path (``manipulated[0].allowed_change``), the value given and what was expected. Keyword
+construction (``Study(manipulated=[...], ...)``) is plain pydantic and raises pydantic's own
+``ValidationError`` (also a ``ValueError``); use ``from_dict`` for crbridge's error.
 
 Extension point
 ---------------
@@ -26,10 +28,11 @@ subclassing::
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -113,14 +116,16 @@ class OutputSpec(_Strict):
     name
         Model variable name (an output, a state or a local variable of the model).
     span
-        Optional output range (model units, > 0) used for presentation scaling and as the scale of
-        the precision floor; output scaling does not change the RGA or the DC (METHODS.md section 2).
+        Optional output scale for presentation: a range in model units (> 0), or ``"nominal"`` for
+        |y*| (the state scaling Sx = diag(x*) of METHODS.md section 3). It divides the rows of
+        ``P_fully_scaled``/``Pd_fully_scaled`` and sets the scale of the precision floor; output
+        scaling does not change the RGA or the DC (METHODS.md section 2).
     unit
         Optional unit string, for documentation and reports only.
     """
 
     name: str = Field(min_length=1)
-    span: float | None = Field(default=None, gt=0)
+    span: Annotated[float, Field(gt=0)] | Literal["nominal"] | None = None
     unit: str | None = None
 
 
@@ -166,11 +171,11 @@ class PartSpec(_Strict):
 
     _shorthand = field_validator("inputs", "outputs", mode="before")(lambda cls, v: _name_shorthand(v))
 
-    @model_validator(mode="after")
-    def _unique(self) -> PartSpec:
-        _check_unique([i.name for i in self.inputs], "part input")
-        _check_unique([o.name for o in self.outputs], "part output")
-        return self
+    @field_validator("inputs", "outputs")
+    @classmethod
+    def _unique(cls, v: list[Any]) -> list[Any]:
+        _check_unique([i.name for i in v], "part variable")
+        return v
 
 
 class StepOptions(_Strict):
@@ -384,7 +389,9 @@ class Study(_Strict):
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             msg = f"study file {str(path)!r} is not valid TOML: {exc}"
-            raise StudyFileError(msg, file=path, line=getattr(exc, "lineno", None)) from None
+            found = re.search(r"at line (\d+)", str(exc))
+            line = getattr(exc, "lineno", None) or (int(found.group(1)) if found else None)
+            raise StudyFileError(msg, file=path, line=line) from None
         return cls.from_dict(data, source=path)
 
     def to_dict(self) -> dict[str, Any]:
