@@ -1,0 +1,145 @@
+"""Tests of crbridge.identify: FOPDT fits, heuristic vs identified dynamics (METHODS.md section 10)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import crbridge
+from crbridge.errors import CapabilityError, ValidationError
+from crbridge.identify import (
+    Identification,
+    compare_dynamics,
+    element_step,
+    fit_fopdt,
+    fopdt_step,
+    identify,
+)
+from crbridge.lti import Element, TransferMatrix
+from crbridge.parts import part_model
+
+
+def test_fit_recovers_synthetic_fopdt_with_noise() -> None:
+    rng = np.random.default_rng(42)
+    t = np.linspace(0.0, 120.0, 241)
+    k, tau, theta, du = -2.5, 12.0, 7.0, 0.3
+    y = k * du * (1.0 - np.exp(-(t - theta) / tau)) * (t >= theta)  # written out, not fopdt_step
+    noisy = y + rng.normal(0.0, 0.002, t.size)
+    fit = fit_fopdt(t, noisy, du)
+    assert fit.k == pytest.approx(k, rel=0.01)
+    assert fit.tau == pytest.approx(tau, rel=0.03)
+    assert fit.theta == pytest.approx(theta, abs=0.3)
+    assert fit.fit > 0.98
+    assert fit.settled
+    assert fit.success
+
+
+def test_fit_without_dead_time_and_unsettled_flag() -> None:
+    t = np.linspace(0.0, 10.0, 101)
+    y = 4.0 * (1.0 - np.exp(-t / 20.0))  # only half a time constant recorded
+    fit = fit_fopdt(t, y, 2.0)
+    assert fit.k == pytest.approx(2.0, rel=1e-4)
+    assert fit.tau == pytest.approx(20.0, rel=1e-3)
+    assert fit.theta == pytest.approx(0.0, abs=1e-3)
+    assert not fit.settled
+
+
+def test_fit_second_order_gives_apparent_dead_time() -> None:
+    # two equal lags of 5: the best FOPDT has a positive dead time and tau between 5 and 10
+    t = np.linspace(0.0, 100.0, 401)
+    y = 1.0 - (1.0 + t / 5.0) * np.exp(-t / 5.0)
+    fit = fit_fopdt(t, y)
+    assert fit.k == pytest.approx(1.0, rel=0.01)
+    assert 5.0 < fit.tau < 10.0
+    assert 0.5 < fit.theta < 5.0
+
+
+def test_fit_errors() -> None:
+    with pytest.raises(ValidationError, match="equal length"):
+        fit_fopdt([0, 1, 2], [0, 1])
+    with pytest.raises(ValidationError, match="du"):
+        fit_fopdt(np.arange(10.0), np.arange(10.0), du=0.0)
+    with pytest.raises(ValidationError, match="increasing"):
+        fit_fopdt(np.zeros(10), np.arange(10.0))
+    zero = fit_fopdt(np.arange(10.0), np.zeros(10))
+    assert zero.k == 0.0
+
+
+def test_element_step_matches_closed_forms() -> None:
+    t = np.array([0.0, 3.0, 4.0, 6.0, 20.0])
+    one = element_step(Element(2.0, (5.0,), 4.0), t, du=0.5)
+    np.testing.assert_allclose(one, fopdt_step(t, 2.0, 5.0, 4.0, 0.5), atol=1e-12)
+    two = element_step(Element(1.0, (5.0, 3.0), 0.0), t)
+    expected = 1.0 - (5.0 * np.exp(-t / 5.0) - 3.0 * np.exp(-t / 3.0)) / 2.0
+    np.testing.assert_allclose(two, expected, atol=1e-10)
+    np.testing.assert_allclose(element_step(Element(3.0, (), 1.0), [0.5, 2.0]), [0.0, 3.0])
+
+
+def test_compare_flags_factor_two() -> None:
+    fits = pd.DataFrame(
+        {
+            "output": ["y", "y", "z"],
+            "input": ["a", "b", "a"],
+            "k": [1.0, 2.0, 0.5],
+            "tau": [10.0, 10.0, 10.0],
+            "theta": [0.0, 5.0, 3.0],
+            "rmse": 0.0,
+            "fit": 1.0,
+            "success": True,
+            "settled": True,
+        }
+    ).set_index(["output", "input"])
+    model = TransferMatrix(
+        [
+            [Element(1.1, (12.0,), 0.2), Element(2.0, (25.0,), 5.0)],
+            [Element(-0.5, (3.0, 2.0), 0.0), Element(0.0)],
+        ],
+        inputs=["a", "b"],
+        outputs=["y", "z"],
+    )
+    cmp = compare_dynamics(model, fits)
+    assert not cmp.loc[("y", "a"), "off"]  # within a factor 2 everywhere; theta diff tiny
+    assert cmp.loc[("y", "b"), "tau_off"]  # 25 vs 10
+    assert not cmp.loc[("y", "b"), "k_off"]
+    assert cmp.loc[("z", "a"), "k_off"]  # opposite sign
+    assert cmp.loc[("z", "a"), "tau_heuristic"] == pytest.approx(5.0)  # sum of lags
+    assert cmp.loc[("z", "a"), "theta_off"]  # 0 vs 3 with tau + theta = 13: 3 > 1.3
+    fits.loc[("z", "a"), "theta"] = 1.0
+    assert not compare_dynamics(model, fits).loc[("z", "a"), "theta_off"]  # 1 <= 1.1 barely shows
+    with pytest.raises(ValidationError, match="factor"):
+        compare_dynamics(model, fits, factor=1.0)
+
+
+def test_step_responses_need_dynamic_capability() -> None:
+    with (
+        crbridge.open_model("blender", adapter="python") as s,
+        pytest.raises(CapabilityError, match="dynamic"),
+    ):
+        identify(s, ["Fc1"], ["Fc"], t_final=1.0)
+
+
+def test_python_column_heuristic_vs_identified() -> None:
+    with crbridge.open_model("column", adapter="python") as s:
+        s.solve()
+        inputs, outputs = ["L", "V", "F", "zF"], ["xD_out", "xB_out"]
+        ident = identify(s, inputs, outputs, steps=1e-4, t_final=3500.0, n_points=141)
+        assert isinstance(ident, Identification)
+        # the session is back at its nominal steady state
+        assert s.get_values(["L"])["L"] == pytest.approx(2.0)
+        jac = s.jacobian(inputs, outputs)
+        gains = jac.D - jac.C @ np.linalg.solve(jac.A, jac.B)
+        slowest = float(np.max(-1.0 / np.linalg.eigvals(jac.A).real))
+        model = part_model(pd.DataFrame(gains, index=outputs, columns=inputs), s.holdups()["column"])
+    fits = ident.fits
+    assert fits["settled"].all()
+    assert (fits["fit"] > 0.95).all()
+    # identified gains agree with the exact steady-state gains (small steps: linear regime)
+    np.testing.assert_allclose(fits["k"].unstack().loc[outputs, inputs].to_numpy(), gains, rtol=0.06)
+    # the identified time constants are the column's slowest mode (from its Jacobian)
+    np.testing.assert_allclose(fits["tau"].to_numpy(), slowest, rtol=0.12)
+    cmp = compare_dynamics(model, ident)
+    assert not cmp["k_off"].any()
+    # the honest finding: the tray-residence heuristic is far too fast for this high-purity column
+    assert cmp["tau_off"].all()
+    assert (cmp["tau_ratio"] < 0.1).all()
