@@ -123,4 +123,104 @@ _PG = ModelSpec(
     ),
 )
 
-MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG,)}
+_TWO = ModelSpec(
+    name="two_cstr",
+    description=(
+        "Two propylene-glycol CSTRs in series (crbridge docs/models.md section 2). Time in minutes. "
+        "Analytic directional derivatives (hand-written forward mode). Co-Simulation: fixed-step "
+        "classical RK4, internal step <= 0.01 min. Start values: the initial guess of the hot branch."
+    ),
+    source="model_two_cstr.c",
+    variables=(
+        TIME,
+        Var("qw1", "input", 4.5, "m3/h", "water feed to reactor 1", min=0.0, max=9.0),
+        Var("qw2", "input", 0.825, "m3/h", "water feed to reactor 2", min=0.0, max=1.65),
+        Var("F_PO", "input", 18.712, "kmol/h", "propylene-oxide feed (to reactor 1)"),
+        Var("T0", "input", 23.9, "degC", "feed temperature (organic feed and both water feeds)"),
+        Var("V1", "parameter", 0.33697, "m3", "liquid volume of reactor 1 (fixed)"),
+        Var("V2", "parameter", 0.33697, "m3", "liquid volume of reactor 2 (fixed)"),
+        Var("C1", "state", 0.3, "kmol/m3", "propylene-oxide concentration in reactor 1"),
+        Var("T1", "state", 80.0, "degC", "temperature of reactor 1"),
+        Var("C2", "state", 0.05, "kmol/m3", "propylene-oxide concentration in reactor 2"),
+        Var("T2", "state", 80.0, "degC", "temperature of reactor 2"),
+        Var("der(C1)", "derivative", unit="kmol/(m3.min)", derivative_of="C1"),
+        Var("der(T1)", "derivative", unit="degC/min", derivative_of="T1"),
+        Var("der(C2)", "derivative", unit="kmol/(m3.min)", derivative_of="C2"),
+        Var("der(T2)", "derivative", unit="degC/min", derivative_of="T2"),
+        Var("T1_out", "output", unit="degC", description="temperature of reactor 1"),
+        Var("T2_out", "output", unit="degC", description="temperature of reactor 2"),
+        Var(
+            "C2_out", "output", unit="kmol/m3", description="propylene-oxide concentration leaving reactor 2"
+        ),
+        Var("conversion", "output", unit="1", description="1 - C2 q2 / F_PO"),
+    ),
+)
+
+N_TRAYS = 20
+NF_TRAY = 10
+# Start values: the nominal steady state rounded to 3 decimals (a root solve of the equations of
+# docs/models.md section 3 gives xB = 0.00652, xD = 0.99348, M = 1.9183 / 1.8420 kmol below /
+# above the feed); they are only initial values.
+_X_START = (
+    0.012, 0.021, 0.035, 0.057, 0.091, 0.140, 0.206, 0.286, 0.372, 0.453,
+    0.531, 0.619, 0.707, 0.787, 0.853, 0.902, 0.937, 0.961, 0.977, 0.987,
+)  # fmt: skip
+_M_START = (1.918,) * NF_TRAY + (1.842,) * (N_TRAYS - NF_TRAY)
+
+_COLUMN = ModelSpec(
+    name="column",
+    description=(
+        "Binary distillation column, LV configuration, 20 trays numbered from the bottom, feed on tray 10, "
+        "constant relative volatility, Francis-weir hydraulics (crbridge docs/models.md section 3). "
+        "Time in minutes, flows in kmol/min. Analytic directional derivatives (hand-written forward mode "
+        "with respect to states, inputs and parameters). Co-Simulation: fixed-step classical RK4, internal "
+        "step <= 0.02 min (fastest eigenvalue about -15 1/min, well inside the RK4 stability region)."
+    ),
+    source="model_column.c",
+    defines={"N_TRAYS": str(N_TRAYS), "NF_TRAY": str(NF_TRAY)},
+    cs_max_step=0.02,
+    stop_time=300.0,
+    step_size=1.0,
+    variables=(
+        TIME,
+        Var("L", "input", 2.0, "kmol/min", "reflux flow", min=0.0),
+        Var("V", "input", 2.5, "kmol/min", "boilup flow", min=0.0),
+        Var("F", "input", 1.0, "kmol/min", "feed flow (saturated liquid, tray 10)", min=0.0),
+        Var("zF", "input", 0.5, "1", "feed composition (mole fraction light component)", min=0.0, max=1.0),
+        Var("alpha", "parameter", 2.0, "1", "relative volatility (fixed)"),
+        Var("rho", "parameter", 40.0, "kmol/m3", "molar liquid density (fixed)"),
+        Var("D_c", "parameter", 1.0, "m", "column diameter (fixed)"),
+        Var("l_w", "parameter", 0.65, "m", "weir length (fixed)"),
+        Var("h_w", "parameter", 0.0508, "m", "weir height (fixed)"),
+        Var("M_D", "parameter", 5.0, "kmol", "condenser holdup (fixed)"),
+        Var("M_B", "parameter", 5.0, "kmol", "reboiler holdup (fixed)"),
+        Var("xB", "state", 0.0065, "1", "reboiler liquid mole fraction"),
+        Var("x", "state", _X_START, "1", "tray liquid mole fractions, bottom (1) to top (20)", size=N_TRAYS),
+        Var("xD", "state", 0.9935, "1", "condenser liquid mole fraction"),
+        Var("M", "state", _M_START, "kmol", "tray liquid holdups, bottom to top", size=N_TRAYS),
+        Var("der(xB)", "derivative", unit="1/min", derivative_of="xB"),
+        Var("der(x)", "derivative", unit="1/min", derivative_of="x", size=N_TRAYS),
+        Var("der(xD)", "derivative", unit="1/min", derivative_of="xD"),
+        Var("der(M)", "derivative", unit="kmol/min", derivative_of="M", size=N_TRAYS),
+        Var("xD_out", "output", unit="1", description="distillate composition"),
+        Var("xB_out", "output", unit="1", description="bottoms composition"),
+        Var("D", "output", unit="kmol/min", description="distillate flow V - L"),
+        Var("B", "output", unit="kmol/min", description="bottoms flow L_1 - V"),
+        Var(
+            "Mvol",
+            "output",
+            unit="m3",
+            description="tray liquid volumes M_i / rho, bottom to top",
+            size=N_TRAYS,
+        ),
+        Var(
+            "Lvol",
+            "output",
+            unit="m3/min",
+            description="volumetric liquid flows leaving the trays L_i / rho, bottom to top",
+            size=N_TRAYS,
+        ),
+    ),
+)
+
+MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG, _TWO, _COLUMN)}
