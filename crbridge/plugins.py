@@ -595,6 +595,7 @@ class AdapterRegistry:
 
     def open(self, ref: Any, adapter: str | None = None, **options: Any) -> Session:
         """Open ``ref`` with ``adapter`` (or the one chosen by the hook); see :func:`open_model`."""
+        self._ensure_plugins()
         name = adapter if adapter is not None else self.choose(ref)
         inst = self.get(name)
         session = inst.open(ref, **options)

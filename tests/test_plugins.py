@@ -1,0 +1,350 @@
+"""Adapter discovery and hooks (crbridge.plugins), with fake entry points this file controls."""
+
+from __future__ import annotations
+
+import logging
+from importlib.metadata import EntryPoint
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+import crbridge
+from crbridge.adapter import Adapter, Capabilities, Session, SolveInfo, Variable
+from crbridge.errors import AdapterNotFoundError, PluginError
+from crbridge.plugins import (
+    ENTRY_POINT_GROUP,
+    AdapterRegistry,
+    PluginWarning,
+    SolveLogger,
+    SolveRetry,
+    check_adapter_class,
+    format_adapter_table,
+    get_adapter,
+    hookimpl,
+    open_model,
+    refresh_adapters,
+)
+
+ME = __name__
+
+
+# --- sample plug-ins -------------------------------------------------------------------------------
+class CounterSession(Session):
+    """y = 2 u; fails to converge for the first ``fail_first`` solves."""
+
+    def __init__(self, fail_first: int = 0) -> None:
+        self.u = 1.0
+        self.calls = 0
+        self.fail_first = fail_first
+
+    def variables(self) -> list[Variable]:
+        return []
+
+    def set_values(self, values):
+        self.u = float(values["u"])
+
+    def get_values(self, names):
+        return {"y": 2 * self.u, "u": self.u}
+
+    def solve(self, timeout=None):
+        self.calls += 1
+        return SolveInfo(converged=self.calls > self.fail_first, residual_norm=0.0, method="direct")
+
+
+class GoodAdapter(Adapter):
+    name: ClassVar[str] = "good"
+    version: ClassVar[str] = "1.2.3"
+    description: ClassVar[str] = "a well-behaved adapter"
+    capabilities: ClassVar[Capabilities] = Capabilities(snapshot=True)
+    suffixes: ClassVar[tuple[str, ...]] = (".good",)
+    session_class = CounterSession
+
+    def open(self, ref: Any, **options: Any) -> Session:
+        return CounterSession(**options)
+
+
+class OtherGood(GoodAdapter):
+    name: ClassVar[str] = "other"
+    suffixes: ClassVar[tuple[str, ...]] = ()
+
+    @classmethod
+    def can_open(cls, ref: Any) -> bool:
+        return isinstance(ref, str) and ref.startswith("other://")
+
+
+class WrongApi(GoodAdapter):
+    name: ClassVar[str] = "wrongapi"
+    api_version: ClassVar[int] = 99
+
+
+class NoOpen(Adapter):
+    name: ClassVar[str] = "noopen"
+
+
+class NoName(GoodAdapter):
+    name: ClassVar[str] = ""
+
+
+class HalfSession(Session):
+    def variables(self):
+        return []
+
+    def set_values(self, values):
+        pass
+
+
+class MissingSessionMethods(GoodAdapter):
+    name: ClassVar[str] = "halfsession"
+    session_class = HalfSession
+
+
+class ReturnsHalfSession(GoodAdapter):
+    """Declares nothing, but open() returns a session without get_values/solve."""
+
+    name: ClassVar[str] = "sneaky"
+    session_class = None
+
+    def open(self, ref, **options):
+        return HalfSession()
+
+
+NOT_A_CLASS = 42
+
+
+def ep(name: str, attr: str) -> EntryPoint:
+    return EntryPoint(name=name, value=f"{ME}:{attr}", group=ENTRY_POINT_GROUP)
+
+
+GOOD = ep("good", "GoodAdapter")
+
+
+# --- discovery -------------------------------------------------------------------------------------
+def test_good_plugin_is_listed_with_version_and_capabilities():
+    reg = AdapterRegistry([GOOD], environ={})
+    (row,) = reg.list()
+    assert row["name"] == "good"
+    assert row["version"] == "1.2.3"
+    assert row["status"] == "ok"
+    assert row["capabilities"]["snapshot"] is True
+    assert row["capabilities"]["jacobian"] is False
+    assert row["entry_point"] == f"good = {ME}:GoodAdapter"
+    assert isinstance(reg.get("good"), GoodAdapter)
+
+
+@pytest.mark.parametrize(
+    ("entry", "expected"),
+    [
+        (EntryPoint("broken", "no_such_pkg_xyz.adapter:Adapter", ENTRY_POINT_GROUP), "failed to import"),
+        (ep("wrongapi", "WrongApi"), "API version 99"),
+        (ep("noopen", "NoOpen"), r"does not implement open"),
+        (ep("noname", "NoName"), "has no 'name'"),
+        (ep("halfsession", "MissingSessionMethods"), r"does not implement \['get_values', 'solve'\]"),
+        (ep("notaclass", "NOT_A_CLASS"), "does not provide a class"),
+        (ep("missingattr", "NoSuchThing"), "failed to import"),
+    ],
+)
+def test_broken_plugin_warns_naming_its_entry_point_and_others_survive(entry, expected):
+    reg = AdapterRegistry([entry, GOOD], environ={})
+    with pytest.warns(PluginWarning, match=expected) as record:
+        rows = {r["name"]: r for r in reg.list()}
+    assert any(f"{entry.name} = {entry.value}" in str(w.message) for w in record)
+    assert rows[entry.name]["status"] == "error"
+    assert rows["good"]["status"] == "ok"
+    assert isinstance(reg.get("good"), GoodAdapter)
+    with pytest.raises(AdapterNotFoundError, match=f"adapter {entry.name!r} is installed but unusable"):
+        reg.get(entry.name)
+    # cached: listing again does not warn again
+    reg.list()
+
+
+def test_duplicate_names_warn_and_the_first_wins():
+    dup = EntryPoint("good", f"{ME}:OtherGood", ENTRY_POINT_GROUP)
+    reg = AdapterRegistry([GOOD, dup], environ={})
+    with pytest.warns(PluginWarning, match=r"duplicate crbridge adapter 'good'.*OtherGood.*ignored"):
+        reg.list()
+    assert reg.get_class("good") is GoodAdapter
+
+
+def test_get_loads_only_the_named_entry_point():
+    broken = EntryPoint("broken", "no_such_pkg_xyz.adapter:Adapter", ENTRY_POINT_GROUP)
+    reg = AdapterRegistry([broken, GOOD], environ={})
+    assert isinstance(reg.get("good"), GoodAdapter)  # no warning: 'broken' was never imported
+    with pytest.warns(PluginWarning, match="broken"):
+        reg.list()
+
+
+def test_unknown_name_lists_installed_adapters_and_close_matches():
+    reg = AdapterRegistry([GOOD, ep("other", "OtherGood")], environ={})
+    with pytest.raises(
+        AdapterNotFoundError, match=r"no crbridge adapter named 'godo'.*did you mean 'good'"
+    ) as err:
+        reg.get("godo")
+    assert "['good', 'other']" in str(err.value)
+    assert err.value.installed == ["good", "other"]
+
+
+def test_allow_and_block_lists_filter_before_import():
+    broken = EntryPoint("broken", "no_such_pkg_xyz.adapter:Adapter", ENTRY_POINT_GROUP)
+    entries = [broken, GOOD, ep("other", "OtherGood")]
+    reg = AdapterRegistry(entries, environ={"CRBRIDGE_ADAPTERS": "good, other"})
+    rows = {r["name"]: r for r in reg.list()}  # no warning: broken is not imported at all
+    assert rows["broken"]["status"] == "disabled"
+    assert "CRBRIDGE_ADAPTERS" in rows["broken"]["error"]
+    assert rows["good"]["status"] == "ok"
+    reg = AdapterRegistry(entries, environ={"CRBRIDGE_DISABLE_ADAPTERS": "broken,Other"})
+    rows = {r["name"]: r for r in reg.list()}
+    assert rows["broken"]["status"] == rows["other"]["status"] == "disabled"
+    assert "CRBRIDGE_DISABLE_ADAPTERS" in rows["other"]["error"]
+    with pytest.raises(AdapterNotFoundError, match="disabled by CRBRIDGE_DISABLE_ADAPTERS"):
+        reg.get("other")
+
+
+def test_refresh_rereads_environment():
+    env: dict[str, str] = {"CRBRIDGE_DISABLE_ADAPTERS": "good"}
+    reg = AdapterRegistry([GOOD], environ=env)
+    assert reg.list()[0]["status"] == "disabled"
+    env.clear()
+    assert reg.list()[0]["status"] == "disabled"  # cached
+    reg.refresh()
+    assert reg.list()[0]["status"] == "ok"
+
+
+def test_check_adapter_class_directly():
+    assert check_adapter_class(GoodAdapter, "x") is GoodAdapter
+    with pytest.raises(PluginError, match="breaks the adapter contract") as err:
+        check_adapter_class(WrongApi, "wrongapi = m:WrongApi")
+    assert err.value.plugin == "wrongapi = m:WrongApi"
+
+
+# --- hooks ---------------------------------------------------------------------------------------
+def test_default_choice_by_suffix_then_can_open():
+    reg = AdapterRegistry([GOOD, ep("other", "OtherGood")], environ={})
+    assert reg.choose("plant.GOOD") == "good"
+    assert reg.choose("other://x") == "other"
+    with pytest.raises(
+        AdapterNotFoundError, match=r"no installed adapter can open 'plant\.xyz'.*good \(\.good\)"
+    ):
+        reg.choose("plant.xyz")
+    with reg.open("plant.good") as s:
+        assert isinstance(s, CounterSession)
+        assert s.adapter.name == "good"
+
+
+class PreferOther:
+    @hookimpl
+    def crbridge_choose_adapter(self, ref, adapters):
+        return "other" if "other" in adapters and str(ref).endswith(".good") else None
+
+
+def test_choose_hook_overrides_the_default():
+    reg = AdapterRegistry([GOOD, ep("other", "OtherGood")], plugins=[PreferOther()], environ={})
+    assert reg.choose("plant.good") == "other"
+    assert reg.choose("other://x") == "other"  # None from the plug-in: the default decides
+
+
+class RegistersTwo:
+    @hookimpl
+    def crbridge_register_adapters(self, registry):
+        registry.register(OtherGood)
+        registry.register(WrongApi)  # breaks the contract: warned and skipped
+
+
+def test_register_adapters_hook():
+    reg = AdapterRegistry([GOOD], plugins=[RegistersTwo()], environ={})
+    with pytest.warns(PluginWarning, match="API version 99"):
+        names = [r["name"] for r in reg.list()]
+    assert names == ["good", "other"]
+    assert reg.list()[1]["entry_point"].startswith("registered:")
+
+
+class CountingWrapper:
+    def __init__(self) -> None:
+        self.seen: list[bool] = []
+
+    @hookimpl(wrapper=True)
+    def crbridge_solve(self, session, timeout):
+        info = yield
+        self.seen.append(info.converged)
+        return info
+
+
+def test_solve_wrapper_hooks_logging_and_retry(caplog):
+    counting = CountingWrapper()
+    retry = SolveRetry(retries=2)
+    reg = AdapterRegistry([GOOD], plugins=[retry, SolveLogger(), counting], environ={})
+    with caplog.at_level(logging.INFO, logger="crbridge.solve"), reg.open("x.good", fail_first=2) as s:
+        info = s.solve(timeout=1.0)
+    assert info.converged
+    assert s.calls == 3  # one solve and two retries
+    assert retry.attempts == 2
+    assert counting.seen == [True]  # registered last: outermost wrapper, sees the retried result
+    assert "solve [good] converged=True" in caplog.text
+
+
+def test_no_solve_hooks_means_no_wrapping():
+    reg = AdapterRegistry([GOOD], environ={})
+    s = reg.open("x.good")
+    assert "solve" not in vars(s)  # the adapter's own method, no overhead
+
+
+def test_session_missing_required_methods_is_a_plugin_error():
+    reg = AdapterRegistry([ep("sneaky", "ReturnsHalfSession")], environ={})
+    with pytest.raises(PluginError, match=r"adapter 'sneaky' returned a session that does not implement"):
+        reg.open("x", adapter="sneaky")
+
+
+def test_format_adapter_table():
+    broken = EntryPoint("broken", "no_such_pkg_xyz.adapter:Adapter", ENTRY_POINT_GROUP)
+    reg = AdapterRegistry([broken, GOOD], environ={})
+    with pytest.warns(PluginWarning):
+        text = format_adapter_table(reg.list())
+    lines = text.splitlines()
+    assert lines[0].split() == ["NAME", "VERSION", "STATUS", "CAPABILITIES", "ENTRY", "POINT"]
+    assert any(line.startswith("good") and "1.2.3" in line and "snapshot" in line for line in lines)
+    assert any("failed to import" in line for line in lines)
+    assert "(no adapters installed)" in format_adapter_table([])
+
+
+# --- the real, installed entry points and the public functions -----------------------------------
+@pytest.fixture
+def python_only(monkeypatch):
+    """Public functions restricted to the built-in python adapter (other plug-ins are not imported)."""
+    monkeypatch.setenv("CRBRIDGE_ADAPTERS", "python")
+    refresh_adapters()
+    yield
+    monkeypatch.delenv("CRBRIDGE_ADAPTERS")
+    refresh_adapters()
+
+
+def test_builtin_adapters_register_through_entry_points():
+    from importlib.metadata import entry_points
+
+    values = {e.name: e.value for e in entry_points(group=ENTRY_POINT_GROUP)}
+    assert values["python"] == "crbridge_python.adapter:PythonAdapter"
+    assert values["fmu"] == "crbridge_fmu.adapter:FMUAdapter"
+
+
+@pytest.mark.usefixtures("python_only")
+def test_public_list_get_open():
+    rows = {r["name"]: r for r in crbridge.list_adapters()}
+    assert rows["python"]["status"] == "ok"
+    assert rows["python"]["capabilities"] == {
+        "holdups": True,
+        "snapshot": True,
+        "jacobian": True,
+        "dynamic": True,
+        "reopen": True,
+    }
+    assert rows["fmu"]["status"] == "disabled"
+    assert get_adapter("python").name == "python"
+    with pytest.raises(
+        AdapterNotFoundError, match=r"did you mean 'python'.*installed adapters: \['python'\]"
+    ):
+        get_adapter("pyhton")
+    with open_model("pg_cstr", parameters={"V": 1.135}) as s:
+        assert s.solve().converged
+        assert s.get_array(["T"])[0] == pytest.approx(82.467, abs=1e-3)
+    assert crbridge.open_model is open_model
+    assert "python" in format_adapter_table()
+    assert np.isfinite(open_model("two_cstr", adapter="python").solve().residual_norm)
