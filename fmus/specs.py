@@ -223,4 +223,37 @@ _COLUMN = ModelSpec(
     ),
 )
 
-MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG, _TWO, _COLUMN)}
+_FAULTY = ModelSpec(
+    name="faulty",
+    description=(
+        "Fault-injection FMU for reliability tests: dx/dt = (2 u + d - x)/tau, y = x. When evaluated with "
+        "u exactly equal to crash_at (13) the process segfaults, hang_at (17) the call never returns, "
+        "error_at (19) the call returns an error status, nan_at (23) the output y is NaN. "
+        "Analytic directional derivatives. Co-Simulation: fixed-step RK4, internal step <= 0.01 min."
+    ),
+    source="model_faulty.c",
+    stop_time=10.0,
+    variables=(
+        TIME,
+        Var(
+            "u",
+            "input",
+            1.0,
+            "1",
+            "input; poisoned at crash_at, hang_at, error_at, nan_at",
+            min=-100.0,
+            max=100.0,
+        ),
+        Var("d", "input", 0.0, "1", "disturbance", min=-100.0, max=100.0),
+        Var("tau", "parameter", 1.0, "min", "time constant (fixed)"),
+        Var("crash_at", "parameter", 13.0, "1", "u value that crashes the process (SIGSEGV)"),
+        Var("hang_at", "parameter", 17.0, "1", "u value that hangs the call"),
+        Var("error_at", "parameter", 19.0, "1", "u value that returns an error status"),
+        Var("nan_at", "parameter", 23.0, "1", "u value that makes the output NaN"),
+        Var("x", "state", 2.0, "1", "lag state"),
+        Var("der(x)", "derivative", unit="1/min", derivative_of="x"),
+        Var("y", "output", unit="1", description="output (= x)"),
+    ),
+)
+
+MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG, _TWO, _COLUMN, _FAULTY)}
