@@ -136,7 +136,7 @@ def prepare(ref: str | os.PathLike[str], extract_dir: str | os.PathLike[str] | N
         msg = f"FMU file {source} does not exist"
         raise _fail(msg, source)
     if not zipfile.is_zipfile(source):
-        msg = f"{source} is not an FMU: an FMU is a ZIP archive, and this file is not one"
+        msg = f"{source} is not an FMU: it is not a ZIP archive (an FMU is a ZIP with modelDescription.xml)"
         raise _fail(msg, source)
     try:
         with zipfile.ZipFile(source) as zf:

@@ -19,12 +19,13 @@ derivatives, where they exist, are not steady-state gains).
 from __future__ import annotations
 
 import contextlib
+import pickle
 import time
 import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -77,6 +78,44 @@ class FMUSnapshot:
     time: float
     values: dict[str, float] = field(default_factory=dict)
     fixed: dict[str, float] = field(default_factory=dict)
+
+
+class _SnapshotUnpickler(pickle.Unpickler):
+    """Unpickles only what an :class:`FMUSnapshot` contains (no arbitrary classes)."""
+
+    _ALLOWED: ClassVar[set[tuple[str, str]]] = {
+        ("crbridge_fmu.session", "FMUSnapshot"),
+        ("numpy", "ndarray"),
+        ("numpy", "dtype"),
+        ("numpy.core.multiarray", "_reconstruct"),
+        ("numpy._core.multiarray", "_reconstruct"),
+        ("numpy.core.multiarray", "scalar"),
+        ("numpy._core.multiarray", "scalar"),
+        ("copyreg", "_reconstructor"),
+        ("builtins", "object"),
+    }
+
+    def find_class(self, module: str, name: str) -> Any:
+        if (module, name) in self._ALLOWED:
+            return super().find_class(module, name)
+        msg = f"state bytes contain {module}.{name}, which is not part of an FMU snapshot"
+        raise ValidationError(msg, key="state", value=f"{module}.{name}")
+
+
+def _load_snapshot(data: bytes) -> FMUSnapshot:
+    import io
+
+    try:
+        snap = _SnapshotUnpickler(io.BytesIO(data)).load()
+    except ValidationError:
+        raise
+    except Exception as exc:
+        msg = f"state bytes are neither a serialised FMU state nor an FMUSnapshot: {exc}"
+        raise ValidationError(msg, key="state") from exc
+    if not isinstance(snap, FMUSnapshot):
+        msg = f"state bytes hold a {type(snap).__name__}, expected an FMUSnapshot"
+        raise ValidationError(msg, key="state")
+    return snap
 
 
 class _NonFinite(Exception):
@@ -614,16 +653,22 @@ class FMUSession(Session):
     def snapshot(self) -> FMUSnapshot:
         """Save the current (converged) state: FMU state (live and serialised) + ME states + values."""
         self._check_open()
+        return self._snapshot(keep_live=True)
+
+    def _snapshot(self, keep_live: bool) -> FMUSnapshot:
         token = uuid.uuid4().hex
         data = None
-        if self._can_get_set:
+        if self._can_get_set and (keep_live or self._can_serialize):
             st = self.raw.get_state()
-            self._live[token] = st
-            while len(self._live) > _MAX_LIVE_STATES:
-                _, old = self._live.popitem(last=False)
-                self.raw.free_state(old)
             if self._can_serialize:
                 data = self.raw.serialize(st)
+            if keep_live:
+                self._live[token] = st
+                while len(self._live) > _MAX_LIVE_STATES:
+                    _, old = self._live.popitem(last=False)
+                    self.raw.free_state(old)
+            else:
+                self.raw.free_state(st)
         x = self._x.copy() if self.interface == "me" else None
         return FMUSnapshot(token, data, x, self._time, dict(self._values), dict(self._fixed))
 
@@ -636,8 +681,11 @@ class FMUSession(Session):
         """
         self._check_open()
         if isinstance(snap, (bytes, bytearray)):
-            self._load_state_bytes(bytes(snap))
-            return
+            snap = bytes(snap)
+            if not snap.startswith(b"\x80"):  # raw serialised FMU state (not a pickle)
+                self._load_state_bytes(snap)
+                return
+            snap = _load_snapshot(snap)
         if not isinstance(snap, FMUSnapshot):
             msg = f"restore() expects an FMUSnapshot or FMU state bytes, got {type(snap).__name__}"
             raise ValidationError(msg, key="snapshot", value=type(snap).__name__)
@@ -919,20 +967,16 @@ class FMUSession(Session):
         return read_holdups(self.options.holdups, self.model, self.get_array)
 
     def reopen_spec(self) -> ReopenSpec:
-        """Recipe for a worker: the extracted folder, options, values and serialised FMU state bytes."""
+        """Recipe for a worker: the extracted folder, options, values and the state as bytes.
+
+        ``state`` is a pickled :class:`FMUSnapshot` (the serialised FMU state bytes when the FMU can
+        serialise, the ME state vector, time and values): ``restore(state)`` and
+        ``crbridge.plugins.reopen`` (which unpickles it) both accept it. Never an FMU object.
+        """
         self._check_open()
-        state = None
-        if self._can_serialize:
-            st = self.raw.get_state()
-            try:
-                state = self.raw.serialize(st)
-            finally:
-                self.raw.free_state(st)
+        state = pickle.dumps(self._snapshot(keep_live=False), protocol=4)
         opts = self.options.model_dump()
-        opts["interface"] = self.interface
         opts["start_values"] = dict(self._fixed)
-        if self.interface == "me" and state is None:
-            opts["x0"] = [float(v) for v in self._x]
         opts = {
             k: v
             for k, v in opts.items()

@@ -1,0 +1,520 @@
+"""Tests of the FMU adapter (crbridge_fmu) on the project's own FMUs, built once per session.
+
+Reference values come from an independent computation in the test (the PG CSTR equations of
+docs/models.md evaluated with the parameters of cases.json) or from a second route through the
+same FMU (ME Newton vs CS line-out, directional derivatives vs finite differences, in-process vs
+a worker process).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import pickle
+import shutil
+import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from crbridge_fmu import FMUAdapter
+from crbridge_fmu.session import FMUSession, FMUSnapshot
+
+from crbridge.adapter import Capabilities, Causality, ReopenSpec
+from crbridge.errors import (
+    CapabilityError,
+    ConvergenceError,
+    CrbridgeError,
+    FMUError,
+    InputBoundsError,
+    UnknownVariableError,
+    ValidationError,
+)
+
+PG_INPUTS = ["qw", "F_PO", "T0"]
+PG_OUTPUTS = ["T_out", "C_out", "conversion"]
+
+
+# --- fixtures ---
+@pytest.fixture(scope="module")
+def extract_dir(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return str(tmp_path_factory.mktemp("fmu-extract"))
+
+
+@pytest.fixture(scope="module")
+def adapter() -> FMUAdapter:
+    return FMUAdapter()
+
+
+@pytest.fixture
+def pg_me(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> Any:
+    with adapter.open(pg_cstr_fmu2, interface="me", extract_dir=extract_dir) as s:
+        assert s.solve().converged
+        yield s
+
+
+@pytest.fixture
+def pg_cs(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> Any:
+    with adapter.open(pg_cstr_fmu2, interface="cs", extract_dir=extract_dir) as s:
+        assert s.solve().converged
+        yield s
+
+
+def pg_rhs(
+    p: dict[str, float], C: float, T: float, qw: float, F: float, T0: float, V: float | None = None
+) -> tuple:
+    """PG CSTR right-hand side (docs/models.md section 1) in per minute, from cases.json parameters."""
+    V = p["V_m3"] if V is None else V
+    q = p["q0_m3_per_h"] + qw
+    k = p["k0_m3_per_kmol_h"] * math.exp(-p["E_kJ_per_kmol"] / (p["R_kJ_per_kmol_K"] * (T + 273.2)))
+    dC = (F / V - C * q / V - k * C**2) / 60.0
+    dT = (
+        (k * C**2 * (-p["dH_kJ_per_kmol"]) * V - q * (T - T0) * p["cP_kJ_per_m3_K"])
+        / (V * p["cP_kJ_per_m3_K"])
+        / 60
+    )
+    return dC, dT
+
+
+def independent_steady(
+    p: dict[str, float], qw: float, F: float, T0: float, V: float | None = None
+) -> np.ndarray:
+    from scipy.optimize import fsolve
+
+    sol = fsolve(lambda z: pg_rhs(p, z[0], z[1], qw, F, T0, V), [0.06, 82.4], xtol=1e-13)
+    return np.asarray(sol)
+
+
+# --- open, variables ---
+def test_open_lists_variables_with_causality_units_and_bounds(pg_me: FMUSession) -> None:
+    table = {v.name: v for v in pg_me.variables()}
+    assert {n for n, v in table.items() if v.causality is Causality.INPUT} == set(PG_INPUTS)
+    assert {n for n, v in table.items() if v.causality is Causality.STATE} == {"C", "T"}
+    assert {n for n, v in table.items() if v.causality is Causality.OUTPUT} == set(PG_OUTPUTS)
+    assert table["V"].causality is Causality.PARAMETER
+    assert table["V"].tunable is False
+    assert table["qw"].unit == "m3/h"
+    assert table["qw"].upper == pytest.approx(10.65)
+    assert pg_me.time_unit == "min"
+    assert pg_me.variable("T").unit == "degC"
+
+
+def test_session_capabilities_are_per_interface(pg_me: FMUSession, pg_cs: FMUSession) -> None:
+    assert pg_me.capabilities == Capabilities(
+        holdups=False, snapshot=True, jacobian=True, dynamic=True, reopen=True
+    )
+    assert pg_cs.capabilities.jacobian is False
+    # class-level flags are the maximum
+    for key, value in pg_cs.capabilities.as_dict().items():
+        assert value <= FMUAdapter.capabilities.as_dict()[key]
+
+
+def test_can_open_fmu_files_and_extracted_folders(pg_me: FMUSession, tmp_path: Path) -> None:
+    assert FMUAdapter.can_open("model.FMU")
+    assert FMUAdapter.can_open(pg_me.model.folder.path)
+    assert not FMUAdapter.can_open(tmp_path)
+    assert not FMUAdapter.can_open(42)
+
+
+def test_extracts_once_and_opens_from_the_folder(
+    adapter: FMUAdapter, pg_cstr_fmu2: Path, tmp_path: Path, cases: dict[str, Any]
+) -> None:
+    a = adapter.open(pg_cstr_fmu2, extract_dir=str(tmp_path))
+    b = FMUAdapter().open(pg_cstr_fmu2, extract_dir=str(tmp_path))
+    try:
+        assert a.model.folder.path == b.model.folder.path
+        assert [p.name for p in tmp_path.iterdir()] == [a.model.folder.path.name]  # one folder, no leftovers
+    finally:
+        a.close()
+        b.close()
+    with FMUAdapter().open(a.model.folder.path) as c:  # the unzipped folder itself
+        assert c.solve().converged
+        p = cases["pg_cstr"]["parameters"]
+        ref = independent_steady(p, p["qw_m3_per_h"], p["F_PO_kmol_per_h"], p["T0_degC"])
+        assert c.get_array(["C", "T"]) == pytest.approx(ref, rel=1e-9)
+
+
+# --- steady state ---
+def test_me_newton_solves_the_model_equations(pg_me: FMUSession, cases: dict[str, Any]) -> None:
+    p = cases["pg_cstr"]["parameters"]
+    C, T = pg_me.get_array(["C", "T"])
+    dC, dT = pg_rhs(p, C, T, p["qw_m3_per_h"], p["F_PO_kmol_per_h"], p["T0_degC"])
+    assert abs(dC) < 1e-12
+    assert abs(dT) < 1e-9
+    exp = cases["pg_cstr"]["expected"]["steady_state"]
+    assert pytest.approx(exp["C_PO"], abs=0.0015) == C  # published to 2-3 digits
+    assert pytest.approx(exp["T"], abs=0.1) == T
+    assert pg_me.get_values(["conversion"])["conversion"] == pytest.approx(exp["conversion"], abs=5e-4)
+
+
+def test_me_newton_and_cs_lineout_agree(pg_me: FMUSession, pg_cs: FMUSession) -> None:
+    for qw in (5.325, 6.0, 4.5):
+        pg_me.set_values({"qw": qw})
+        pg_cs.set_values({"qw": qw})
+        i_me, i_cs = pg_me.solve(), pg_cs.solve()
+        assert i_me.converged
+        assert i_me.method == "hybr"
+        assert i_me.residual_norm < 1e-9
+        assert i_cs.converged
+        assert i_cs.method == "lineout"
+        assert i_cs.iterations > 10 or qw == 5.325
+        assert pg_cs.get_array(PG_OUTPUTS) == pytest.approx(pg_me.get_array(PG_OUTPUTS), rel=1e-7)
+
+
+def test_me_warm_start_from_the_converged_state_is_cheap(pg_me: FMUSession) -> None:
+    pg_me.set_values({"qw": 5.4})
+    info = pg_me.solve()
+    assert info.converged
+    assert info.n_evaluations < 30
+
+
+def test_me_falls_back_to_time_integration(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    # start far away (cold reactor) and allow Newton almost no evaluations: integration must rescue it
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir, max_iter=2, x0=[1.5, 30.0]) as s:
+        info = s.solve()
+        assert info.converged
+        assert info.method == "integrate+hybr"
+        assert np.max(np.abs(s.raw.get_dx())) < 1e-9
+
+
+def test_fixed_parameter_change_reinitialises(pg_me: FMUSession, cases: dict[str, Any]) -> None:
+    p = cases["pg_cstr"]["parameters"]
+    snap = pg_me.snapshot()
+    pg_me.set_values({"V": 1.3})
+    assert pg_me.solve().converged
+    ref = independent_steady(p, p["qw_m3_per_h"], p["F_PO_kmol_per_h"], p["T0_degC"], V=1.3)
+    assert pg_me.get_array(["C", "T"]) == pytest.approx(ref, rel=1e-9)
+    assert pg_me.get_values(["V"])["V"] == 1.3
+    pg_me.restore(snap)  # back to the nominal volume (re-initialised again)
+    assert pg_me.get_values(["V"])["V"] == pytest.approx(p["V_m3"])
+    ref0 = independent_steady(p, p["qw_m3_per_h"], p["F_PO_kmol_per_h"], p["T0_degC"])
+    assert pg_me.solve().converged
+    assert pg_me.get_array(["C", "T"]) == pytest.approx(ref0, rel=1e-9)
+
+
+# --- snapshot / restore ---
+@pytest.mark.parametrize("iface", ["me", "cs"])
+def test_snapshot_restore_returns_to_the_nominal_state(iface: str, request: pytest.FixtureRequest) -> None:
+    s: FMUSession = request.getfixturevalue(f"pg_{iface}")
+    y0 = s.get_array(PG_OUTPUTS)
+    snap = s.snapshot()
+    s.set_values({"qw": 6.5, "T0": 25.0})
+    assert s.solve().converged
+    assert not np.allclose(s.get_array(PG_OUTPUTS), y0)
+    s.restore(snap)
+    assert s.get_values(["qw", "T0"]) == {"qw": 5.325, "T0": 23.9}
+    np.testing.assert_array_equal(s.get_array(PG_OUTPUTS), y0)
+    info = s.solve()  # already steady: the restored state is the converged one
+    assert info.converged
+    assert s.get_array(PG_OUTPUTS) == pytest.approx(y0, rel=1e-9)
+
+
+def test_snapshot_pickles_and_restores_in_another_session(
+    pg_me: FMUSession, adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str
+) -> None:
+    pg_me.set_values({"qw": 6.0})
+    pg_me.solve()
+    y = pg_me.get_array(PG_OUTPUTS)
+    snap = pickle.loads(pickle.dumps(pg_me.snapshot()))
+    assert isinstance(snap, FMUSnapshot)
+    assert isinstance(snap.state, bytes)
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir) as other:  # at the default start
+        other.restore(snap)
+        np.testing.assert_array_equal(other.get_array(PG_OUTPUTS), y)
+        assert other.get_values(["qw"])["qw"] == 6.0
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir) as third:  # raw FMU state bytes alone
+        third.set_values({"qw": 6.0})
+        third.restore(snap.state)
+        np.testing.assert_array_equal(third.get_array(PG_OUTPUTS), y)
+
+
+def test_restore_rejects_foreign_objects(pg_me: FMUSession) -> None:
+    with pytest.raises(ValidationError, match="FMUSnapshot"):
+        pg_me.restore({"x": [1, 2]})
+
+
+# --- jacobian ---
+def test_jacobian_from_directional_derivatives_matches_finite_differences(pg_me: FMUSession) -> None:
+    checks = pg_me.check_jacobian(PG_INPUTS, ["T_out", "conversion", "C"])
+    assert max(checks.values()) < 1e-6, checks
+    jac = pg_me.jacobian(PG_INPUTS, ["T_out", "C"])
+    assert jac.states == ["C", "T"]
+    assert jac.inputs == PG_INPUTS
+    assert jac.time_unit == "min"
+    np.testing.assert_array_equal(jac.C[1], [1.0, 0.0])  # a state as output: exact unit row
+
+
+def test_jacobian_gain_equals_perturbation_gain(pg_me: FMUSession, cases: dict[str, Any]) -> None:
+    jac = pg_me.jacobian(PG_INPUTS, ["T_out"])
+    K = jac.D - jac.C @ np.linalg.solve(jac.A, jac.B)
+    snap = pg_me.snapshot()
+    nominal = pg_me.get_values(PG_INPUTS)
+    for j, name in enumerate(PG_INPUTS):
+        h = 1e-4 * nominal[name]
+        ys = []
+        for sign in (+1, -1):
+            pg_me.restore(snap)
+            pg_me.set_values({name: nominal[name] + sign * h})
+            assert pg_me.solve().converged
+            ys.append(pg_me.get_values(["T_out"])["T_out"])
+        assert K[0, j] == pytest.approx((ys[0] - ys[1]) / (2 * h), rel=1e-6)
+    # scaled gain dT/dqw (METHODS.md section 2): published -0.552
+    sc = cases["pg_cstr"]["scaling"]
+    assert K[0, 0] * sc["Su"][0] / sc["Sx"][1] == pytest.approx(
+        cases["pg_cstr"]["expected"]["P_gain"], abs=1.5e-3
+    )
+
+
+def test_jacobian_published_A_matrix(pg_me: FMUSession, cases: dict[str, Any]) -> None:
+    jac = pg_me.jacobian(PG_INPUTS, ["T_out"])
+    A_pub = np.array(cases["pg_cstr"]["expected"]["A_per_min"])
+    # published at the rounded steady state (C = 0.06, T = 82.4): agree to the published few digits
+    assert pytest.approx(A_pub, rel=0.08) == jac.A
+
+
+def test_fd_jacobian_option_and_directional_requirement(
+    adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str
+) -> None:
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir, jacobian="none") as s:
+        assert s.capabilities.jacobian is False
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir, jacobian="fd") as s:
+        assert s.solve().converged
+        j_fd = s.jacobian(PG_INPUTS, ["T_out"])
+        j_dd = s.jacobian(PG_INPUTS, ["T_out"], method="directional")
+        assert pytest.approx(j_dd.A, rel=1e-6) == j_fd.A
+
+
+def test_cs_refuses_jacobian(pg_cs: FMUSession) -> None:
+    with pytest.raises(CapabilityError, match="not steady-state gains"):
+        pg_cs.jacobian(PG_INPUTS, ["T_out"])
+
+
+def test_jacobian_input_must_be_an_input(pg_me: FMUSession) -> None:
+    with pytest.raises(ValidationError, match="'V' is not an input"):
+        pg_me.jacobian(["V"], ["T_out"])
+
+
+# --- dynamic ---
+def test_dynamic_me_and_cs_follow_the_same_trajectory(pg_me: FMUSession, pg_cs: FMUSession) -> None:
+    traj = {}
+    for name, s in (("me", pg_me), ("cs", pg_cs)):
+        s.start_dynamic(0.0)
+        s.set_values({"qw": 6.0})
+        out = []
+        for t in (0.5, 2.0, 5.0):
+            s.advance(t)
+            out.append(s.get_values(["T_out"])["T_out"])
+        assert s.time == pytest.approx(5.0)
+        traj[name] = out
+    assert traj["cs"] == pytest.approx(traj["me"], abs=1e-5)
+    assert traj["me"][0] > traj["me"][2]  # more water cools the reactor
+
+
+# --- holdups ---
+def test_holdups_from_fmu_variables(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    spec = {
+        "reactor": {"kind": "vessel", "volume_m3": "V", "flow_m3_per_min": {"var": "qw", "factor": 1 / 60}}
+    }
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir, holdups=spec) as s:
+        assert s.capabilities.holdups
+        h = s.holdups()["reactor"]
+        assert h.volume_m3 == pytest.approx(1.135)
+        assert h.flow_m3_per_min == pytest.approx(5.325 / 60)
+    with adapter.open(pg_cstr_fmu2, extract_dir=extract_dir) as s, pytest.raises(CapabilityError):
+        s.holdups()
+    bad = {"reactor": {"kind": "vessel", "volume_m3": "Vol", "flow_m3_per_min": 1.0}}
+    with (
+        adapter.open(pg_cstr_fmu2, extract_dir=extract_dir, holdups=bad) as s,
+        pytest.raises(UnknownVariableError, match="'Vol'"),
+    ):
+        s.holdups()
+
+
+# --- reopen in worker processes ---
+def _worker_gain(spec: ReopenSpec, qw: float) -> list[float]:
+    """Runs in a fresh process: re-open from the spec, perturb, solve, read."""
+    session = FMUAdapter().reopen(spec)
+    try:
+        y_nominal = session.get_array(PG_OUTPUTS).tolist()
+        session.set_values({"qw": qw})
+        assert session.solve().converged
+        return y_nominal + session.get_array(PG_OUTPUTS).tolist()
+    finally:
+        session.close()
+
+
+@pytest.mark.parametrize("iface", ["me", "cs"])
+def test_reopen_in_a_worker_process_gives_the_same_answer(iface: str, request: pytest.FixtureRequest) -> None:
+    s: FMUSession = request.getfixturevalue(f"pg_{iface}")
+    spec = s.reopen_spec()
+    assert Path(spec.ref).is_dir()
+    assert (Path(spec.ref) / "modelDescription.xml").is_file()
+    assert isinstance(spec.state, bytes)
+    assert spec.adapter == "fmu"
+    assert isinstance(pickle.loads(spec.state).state, bytes)  # the serialised FMU state inside
+    pickle.dumps(spec)
+    y0 = s.get_array(PG_OUTPUTS)
+    snap = s.snapshot()
+    s.set_values({"qw": 6.1})
+    s.solve()
+    y1 = s.get_array(PG_OUTPUTS)
+    s.restore(snap)
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        got = pool.submit(_worker_gain, spec, 6.1).result(timeout=120)
+    np.testing.assert_allclose(got[:3], y0, rtol=1e-12)
+    np.testing.assert_allclose(got[3:], y1, rtol=1e-10)
+
+
+def test_engine_worker_path_restores_snapshots_sent_to_the_worker(pg_me: FMUSession) -> None:
+    from crbridge.execution import RunTask, execute_run, spec_key
+
+    spec = pg_me.reopen_spec()
+    snap = pg_me.snapshot()
+    names = tuple(PG_INPUTS)
+    nominal = pg_me.get_array(names)
+    pg_me.set_values({"qw": 5.5})
+    pg_me.solve()
+    expected = pg_me.get_array(["T_out"])
+    pg_me.restore(snap)
+    task = RunTask(spec, spec_key(spec), snap, names, nominal, "qw", 5.5, ("T_out",))
+    with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        out = pool.submit(execute_run, task).result(timeout=120)
+    assert out.converged
+    np.testing.assert_allclose(out.y, expected, rtol=1e-10)
+
+
+# --- bad input ---
+def _rezip(src: Path, dst: Path, drop: str | None = None, replace: dict[str, bytes] | None = None) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            if drop and info.filename.startswith(drop):
+                continue
+            data = zin.read(info)
+            if replace and info.filename in replace:
+                data = replace[info.filename]
+            zout.writestr(info, data)
+    return dst
+
+
+def test_not_a_zip(tmp_path: Path) -> None:
+    f = tmp_path / "model.fmu"
+    f.write_text("not a zip")
+    with pytest.raises(FMUError, match="not a ZIP archive") as exc:
+        FMUAdapter().open(f, extract_dir=str(tmp_path / "x"))
+    assert exc.value.file == f
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(FMUError, match="does not exist"):
+        FMUAdapter().open(tmp_path / "nope.fmu")
+
+
+def test_no_model_description(pg_cstr_fmu2: Path, tmp_path: Path) -> None:
+    f = _rezip(pg_cstr_fmu2, tmp_path / "nomd.fmu", drop="modelDescription.xml")
+    with pytest.raises(FMUError, match=r"no modelDescription\.xml"):
+        FMUAdapter().open(f, extract_dir=str(tmp_path / "x"))
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    with pytest.raises(FMUError, match=r"no modelDescription\.xml"):
+        FMUAdapter().open(folder)
+
+
+def test_unsupported_fmi_version(pg_cstr_fmu2: Path, tmp_path: Path) -> None:
+    with zipfile.ZipFile(pg_cstr_fmu2) as zf:
+        xml = zf.read("modelDescription.xml").replace(b'fmiVersion="2.0"', b'fmiVersion="1.0"')
+    f = _rezip(pg_cstr_fmu2, tmp_path / "v1.fmu", replace={"modelDescription.xml": xml})
+    with pytest.raises(FMUError, match=r"fmiVersion='1\.0'.*FMI 2\.0 and FMI 3") as exc:
+        FMUAdapter().open(f, extract_dir=str(tmp_path / "x"))
+    assert exc.value.value == "1.0"
+
+
+def test_no_binary_for_this_platform(pg_cstr_fmu2: Path, tmp_path: Path) -> None:
+    f = _rezip(pg_cstr_fmu2, tmp_path / "nobin.fmu", drop="binaries/")
+    with pytest.raises(FMUError, match=r"no binary for this platform.*crbridge fmus build"):
+        FMUAdapter().open(f, extract_dir=str(tmp_path / "x"))
+
+
+@pytest.mark.parametrize("entry", ["../evil.txt", "/abs/evil.txt", "a/../../evil.txt", "a\\..\\evil.txt"])
+def test_zip_entries_escaping_the_folder_are_refused(pg_cstr_fmu2: Path, tmp_path: Path, entry: str) -> None:
+    f = tmp_path / "evil.fmu"
+    shutil.copy(pg_cstr_fmu2, f)
+    with zipfile.ZipFile(f, "a") as zf:
+        zf.writestr(entry, b"x")
+    with pytest.raises(FMUError, match="escape the extraction folder"):
+        FMUAdapter().open(f, extract_dir=str(tmp_path / "x"))
+    assert not (tmp_path / "evil.txt").exists()
+    assert not list((tmp_path / "x").glob("*")) if (tmp_path / "x").exists() else True
+
+
+def test_unknown_variable_with_close_matches(pg_me: FMUSession) -> None:
+    with pytest.raises(UnknownVariableError, match=r"no variable 'qW'.*'qw'") as exc:
+        pg_me.set_values({"qW": 5.0})
+    assert exc.value.variable == "qW"
+    assert "qw" in exc.value.matches
+    with pytest.raises(UnknownVariableError, match="T_out"):
+        pg_me.get_values(["Tout"])
+    with pytest.raises(UnknownVariableError):
+        pg_me.variable("nothing_like_it")
+
+
+def test_setting_an_output_is_refused(pg_me: FMUSession) -> None:
+    with pytest.raises(ValidationError, match=r"'T_out'.*not an input.*inputs are \['qw', 'F_PO', 'T0'\]"):
+        pg_me.set_values({"T_out": 80.0})
+
+
+def test_out_of_bounds_input(pg_me: FMUSession) -> None:
+    with pytest.raises(InputBoundsError, match="qw") as exc:
+        pg_me.set_values({"qw": 11.0})
+    assert exc.value.value == 11.0
+    with pytest.raises(InputBoundsError):
+        pg_me.set_values({"T0": float("nan")})
+
+
+def test_lineout_that_never_settles(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    with adapter.open(pg_cstr_fmu2, interface="cs", extract_dir=extract_dir, lineout_max_time=2.0) as s:
+        s.set_values({"qw": 8.0})
+        with pytest.raises(
+            ConvergenceError, match=r"did not settle within lineout_max_time = 2 min.*T_out"
+        ) as exc:
+            s.solve()
+        assert "T_out" in " ".join(exc.value.outputs)
+
+
+def test_non_ok_status_becomes_fmu_error_with_call_and_status(pg_me: FMUSession) -> None:
+    from crbridge_fmu._fmi import vr_array
+
+    el = pg_me.model.elements["T_out"]
+    with pytest.raises(FMUError, match="fmi2SetReal returned status Error") as exc:
+        pg_me.raw.set_f64(vr_array([el.vr]), 1, np.array([1.0]))
+    assert exc.value.call == "fmi2SetReal"
+    assert exc.value.status == "Error"
+    assert "calculated" in str(exc.value)  # the FMU's own log message is included
+
+
+def test_bad_options_are_named(pg_cstr_fmu2: Path) -> None:
+    with pytest.raises(ValidationError, match="'interfce'") as exc:
+        FMUAdapter().open(pg_cstr_fmu2, interfce="me")
+    assert exc.value.key == "interfce"
+    with pytest.raises(ValidationError, match="lineout_tol"):
+        FMUAdapter().open(pg_cstr_fmu2, lineout_tol=-1)
+    with pytest.raises(ValidationError, match=r"path to an \.fmu file"):
+        FMUAdapter().open(12345)
+
+
+def test_every_error_is_a_crbridge_error_and_pickles(pg_me: FMUSession) -> None:
+    try:
+        pg_me.set_values({"qW": 1.0})
+    except CrbridgeError as exc:
+        again = pickle.loads(pickle.dumps(exc))
+        assert type(again) is UnknownVariableError
+        assert again.variable == "qW"
+
+
+def test_closed_session_refuses_calls(adapter: FMUAdapter, pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    s = adapter.open(pg_cstr_fmu2, extract_dir=extract_dir)
+    s.close()
+    s.close()  # idempotent
+    with pytest.raises(FMUError, match="closed"):
+        s.get_values(["T_out"])
