@@ -52,6 +52,7 @@ CFLAGS = (
     "-Wno-unused-parameter",
 )
 _KIND_CODE = {
+    "constant": 5,
     "independent": 0,
     "input": 1,
     "parameter": 2,
@@ -272,6 +273,7 @@ _FMI_CAUSALITY = {
     "independent": ("independent", "continuous", None),
     "input": ("input", "continuous", None),
     "parameter": ("parameter", "fixed", "exact"),
+    "constant": ("local", "constant", "exact"),
     "state": ("local", "continuous", "exact"),
     "derivative": ("local", "continuous", "calculated"),
     "output": ("output", "continuous", "calculated"),

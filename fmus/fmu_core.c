@@ -170,6 +170,8 @@ Status core_set(Instance *m, const unsigned *idx, size_t n, const double *v) {
         switch (MODEL_KIND[k]) {
         case K_INDEPENDENT:
             return fail(m, ST_ERROR, "set: %s is the independent variable%s; use setTime/doStep", MODEL_NAME[k], "");
+        case K_CONSTANT:
+            return fail(m, ST_ERROR, "set: %s is a constant of the compiled model%s", MODEL_NAME[k], "");
         case K_CALCULATED:
             return fail(m, ST_ERROR, "set: %s is calculated by the model%s and cannot be set", MODEL_NAME[k], "");
         case K_PARAMETER:

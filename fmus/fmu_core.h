@@ -26,7 +26,7 @@
 typedef enum { ST_OK = 0, ST_WARNING = 1, ST_DISCARD = 2, ST_ERROR = 3, ST_FATAL = 4 } Status;
 
 /* kinds of variables (MODEL_KIND[] entries) */
-enum { K_INDEPENDENT = 0, K_INPUT = 1, K_PARAMETER = 2, K_STATE = 3, K_CALCULATED = 4 };
+enum { K_INDEPENDENT = 0, K_INPUT = 1, K_PARAMETER = 2, K_STATE = 3, K_CALCULATED = 4, K_CONSTANT = 5 };
 
 /* life-cycle modes */
 typedef enum {

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 __all__ = ["MODELS", "ModelSpec", "Var"]
 
 #: causalities of :class:`Var` (``state`` and ``derivative`` are FMI "local" continuous variables)
-KINDS = ("independent", "input", "parameter", "state", "derivative", "output", "local")
+KINDS = ("independent", "input", "parameter", "constant", "state", "derivative", "output", "local")
 
 
 @dataclass(frozen=True)
@@ -29,7 +29,8 @@ class Var:
     name
         Name as in docs/models.md (arrays: the base name, e.g. ``x``; FMI 2.0 scalars are ``x[1]``..).
     kind
-        One of ``independent``, ``input``, ``parameter``, ``state``, ``derivative``, ``output``, ``local``.
+        One of ``independent``, ``input``, ``parameter``, ``constant``, ``state``, ``derivative``,
+        ``output``, ``local``.
     start
         Start value (a number, or one number per element for arrays); required for inputs,
         parameters and states, absent for calculated variables.
@@ -187,6 +188,8 @@ _COLUMN = ModelSpec(
         Var("V", "input", 2.5, "kmol/min", "boilup flow", min=0.0),
         Var("F", "input", 1.0, "kmol/min", "feed flow (saturated liquid, tray 10)", min=0.0),
         Var("zF", "input", 0.5, "1", "feed composition (mole fraction light component)", min=0.0, max=1.0),
+        Var("N", "constant", float(N_TRAYS), "1", "number of trays (compiled in: the arrays have this size)"),
+        Var("NF", "constant", float(NF_TRAY), "1", "feed tray, counted from the bottom (compiled in)"),
         Var("alpha", "parameter", 2.0, "1", "relative volatility (fixed)"),
         Var("rho", "parameter", 40.0, "kmol/m3", "molar liquid density (fixed)"),
         Var("D_c", "parameter", 1.0, "m", "column diameter (fixed)"),
