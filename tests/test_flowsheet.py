@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import re
 from typing import Any
 
 import numpy as np
@@ -83,6 +84,25 @@ def test_lsf_disturbance_cost_below_one(lsf: dict[str, Any]) -> None:
     assert np.all(per_mv < 1.0), per_mv
     # a check that could fail: the worst MV (LH) uses most of its range
     assert per_mv[0] > 0.5
+
+
+def test_lsf_acceptance_through_the_analyser(lsf: dict[str, Any]) -> None:
+    import crbridge
+
+    P, Pd = Flowsheet.from_dict(lsf).plant()
+    expected = lsf["expected"]
+    lam = crbridge.rga(P)
+    np.testing.assert_allclose(np.diag(lam.to_numpy()), expected["rga_ss_diagonal"], atol=0.006)
+    best = crbridge.recommend_pairing(P).iloc[0]
+    assert best["feasible"]
+    assert [f"{y}-{u}" for y, u in best["pairs"]] == expected["pairing"]
+    dmap = crbridge.dc_map(P, Pd, np.logspace(-3, 0, 200))
+    per_mv = dmap.values.max(axis=(0, 1))
+    assert np.all(per_mv < 1.0)
+    # the case quotes the computed maxima ("about 0.80 LH, 0.63 QRH, 0.48 LL") in its note
+    quoted = re.findall(r"([0-9.]+) (LH|QRH|LL)", expected["dc_map"])
+    assert [mv for _, mv in quoted] == lsf["mvs"]
+    np.testing.assert_allclose(per_mv, [float(v) for v, _ in quoted], atol=0.006)
 
 
 def test_unscaled_plant_and_scaling(lsf: dict[str, Any]) -> None:
