@@ -136,7 +136,8 @@ def plot_dc_map(
     n = len(names)
     ncols = min(n, 3)
     nrows = int(np.ceil(n / ncols))
-    fig, axes = _figure(nrows, ncols, panel_size[0] * ncols, panel_size[1] * nrows)
+    width = max(panel_size[0] * ncols, 6.0)
+    fig, axes = _figure(nrows, ncols, width, panel_size[1] * nrows + 0.4)
     lw = np.log10(w)
     for k, name in enumerate(names):
         ax = axes[k // ncols, k % ncols]
@@ -267,7 +268,7 @@ def plot_drga(
         msg = f"plot_drga: values have shape {vals.shape}; expected (len(w), ny, nu) = {(w.size, ny, nu)}"
         raise AnalysisError(msg)
     pairing = dict(pairing or {})
-    fig, axes = _figure(1, ny, 4.2 * ny, 3.4)
+    fig, axes = _figure(1, ny, max(4.2 * ny, 6.0), 3.8)
     for i, out in enumerate(outputs):
         ax = axes[0, i]
         ax.axhline(1.0, color="0.6", lw=0.8, gid="reference")

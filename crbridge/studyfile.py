@@ -214,6 +214,9 @@ class HeuristicOptions(_Strict):
         Simulated time of each identification step, time unit (default: 8 heuristic tau).
     overrides
         Per-pair overrides (:class:`DynamicsOverride`).
+    output_holdups
+        For a model with several vessel holdups and no parts: output -> the holdups it lags
+        through, in series (e.g. ``T2_out = ["reactor1", "reactor2"]``).
     """
 
     enabled: bool = True
@@ -221,6 +224,7 @@ class HeuristicOptions(_Strict):
     identify: bool = False
     identify_horizon: float | None = Field(default=None, gt=0)
     overrides: list[DynamicsOverride] = Field(default_factory=list)
+    output_holdups: dict[str, list[str]] = Field(default_factory=dict)
 
 
 class ConnectionSpec(_Strict):

@@ -1,0 +1,145 @@
+"""C&R reports: tables (CSV), figures (PNG) and one self-contained HTML summary.
+
+:func:`write_report` writes an :class:`~crbridge.report.analysis.Analysis` into a directory:
+
+* ``gains.csv`` (scaled P(0)), ``gains_disturbances.csv`` (scaled Pd(0)), the unscaled gains when
+  known, ``rga.csv``, ``pairing.csv``, ``imc_pi_tuning.csv``, ``dc_steady_state.csv``,
+  ``dc_saturation.csv``, ``uncontrolled_offset.csv``, ``dynamics_heuristic_vs_identified.csv``,
+  ``perturbation_diagnostics.csv`` (each only when it applies);
+* ``dc_map.png`` (one contour panel per MV, DC = 1 bold), ``drga.png`` (DRGA against frequency),
+  ``dynamics.png`` (heuristic vs identified time constants and dead times);
+* ``report.html`` (the verdicts in words, every table and every figure embedded as base64 PNG) and
+  ``summary.json`` (the same numbers for programs).
+
+Figures need matplotlib (the ``plot`` extra); without it the tables, JSON and an HTML page without
+figures are still written, and the page says why.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from crbridge.report.analysis import Analysis, analyse
+from crbridge.report.tables import write_tables
+
+__all__ = ["Analysis", "analyse", "make_figures", "write_report"]
+
+
+def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "dynamics")) -> dict[str, Any]:
+    """Draw the report's figures.
+
+    Parameters
+    ----------
+    analysis
+        The computed analysis.
+    kinds
+        Which figures: ``"dc_map"`` (needs disturbances and dynamics), ``"drga"`` (needs a dynamic
+        plant with at least 2 loops), ``"dynamics"`` (needs the heuristic vs identified table).
+
+    Returns
+    -------
+    dict
+        Name -> (caption, matplotlib Figure).
+    """
+    from crbridge import plots
+
+    a = analysis
+    figs: dict[str, Any] = {}
+    unit = a.time_unit
+    if "dc_map" in kinds and a.dc_map and a.dynamic:
+        if a.directions_deg is not None:
+            fig = plots.plot_dc_map(a.w, a.directions_deg, a.dc_map, time_unit=unit,
+                                    title=f"{a.name}: disturbance cost per MV")
+            figs["dc_map"] = ("Disturbance-cost maps: scaled |u| of each MV over log10 w and disturbance "
+                              "direction phi (d = [cos phi, sin phi]); the bold black line is DC = 1", fig)
+        else:
+            curves = {}
+            for mv, z in a.dc_map.items():
+                for n in range(z.shape[0]):
+                    label = mv if z.shape[0] == 1 else f"{mv}, d{n + 1}"
+                    curves[label] = z[n]
+            fig = plots.plot_dc_curves(a.w, curves, time_unit=unit, title=f"{a.name}: disturbance cost")
+            figs["dc_map"] = ("Disturbance cost of each MV against frequency (dashed: DC = 1)", fig)
+    if "drga" in kinds and a.drga is not None:
+        fig = plots.plot_drga(a.w, a.drga, a.controlled, a.mvs, time_unit=unit, pairing=a.pairing,
+                              title=f"{a.name}: dynamic RGA")
+        figs["drga"] = ("Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold", fig)
+    if "dynamics" in kinds and a.dynamics is not None and {"tau_heuristic", "tau_identified"} <= set(a.dynamics):
+        fig = plots.plot_dynamics_comparison(a.dynamics, title=f"{a.name}: heuristic vs identified dynamics")
+        figs["dynamics"] = ("Time constants and dead times: heuristic (from holdups) vs identified (steps)", fig)
+    return figs
+
+
+def write_report(
+    analysis: Analysis,
+    out_dir: str | Path,
+    *,
+    figures: Sequence[str] = ("dc_map", "drga", "dynamics"),
+    html: bool = True,
+    dpi: int = 110,
+) -> dict[str, Path]:
+    """Write the report files of an analysis into ``out_dir``.
+
+    Parameters
+    ----------
+    analysis
+        The computed analysis.
+    out_dir
+        Output directory (created).
+    figures
+        Figure kinds to draw (see :func:`make_figures`).
+    html
+        Also write ``report.html``.
+    dpi
+        Resolution of the PNG files.
+
+    Returns
+    -------
+    dict
+        ``"dir"``, ``"html"``, ``"summary"``, each table name and each figure name -> path.
+    """
+    from crbridge.report.html import render_html
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {"dir": out}
+    paths.update(write_tables(analysis, out))
+    embedded: dict[str, tuple[str, str]] = {}
+    try:
+        figs = make_figures(analysis, figures)
+    except ImportError:
+        figs = {}
+        analysis.notes.append("figures not drawn: matplotlib is not installed (pip install 'crbridge[plot]')")
+    if figs:
+        from crbridge.plots import figure_to_base64, save_figure
+
+        for name, (caption, fig) in figs.items():
+            paths[name] = save_figure(fig, out / f"{name}.png", dpi=dpi)
+            embedded[name] = (caption, figure_to_base64(fig))
+    summary = out / "summary.json"
+    summary.write_text(json.dumps(_clean(analysis.to_dict()), indent=1), encoding="utf-8")
+    paths["summary"] = summary
+    if html:
+        page = out / "report.html"
+        page.write_text(render_html(analysis, embedded), encoding="utf-8")
+        paths["html"] = page
+    return paths
+
+
+def _clean(x: Any) -> Any:
+    import math
+
+    if isinstance(x, dict):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if hasattr(x, "item") and getattr(x, "ndim", 1) == 0:
+        return _clean(x.item())
+    if isinstance(x, Path):
+        return str(x)
+    return x

@@ -78,6 +78,7 @@ class SaturationVerdict:
     time_unit: str = "min"
     ranges: tuple[DirectionRange, ...] = field(default_factory=tuple)
     disturbance: str | None = None
+    steady_only: bool = False
 
     @property
     def saturates(self) -> bool:
@@ -99,10 +100,12 @@ class SaturationVerdict:
 
     def __str__(self) -> str:
         unit = f"rad/{self.time_unit}"
-        span = f"{fmt_num(self.w_min)}-{fmt_num(self.w_max)} {unit}"
+        span = "at steady state" if self.steady_only else f"over {fmt_num(self.w_min)}-{fmt_num(self.w_max)} {unit}"
         if not self.ranges:
             what = f"for {self.disturbance}" if self.disturbance else "for all disturbance directions"
-            return f"{self.mv} stays within its allowed change {what} over {span} (max DC {fmt_num(self.max_dc)})"
+            return (
+                f"{self.mv} stays within its allowed change {what} {span} (max DC {fmt_num(self.max_dc)})"
+            )
         parts = []
         for r in self.ranges:
             if self.disturbance:
@@ -235,7 +238,12 @@ def saturation_verdict_1d(
     )
 
 
-def pairing_sentence(pairs: Mapping[str, str], lambdas: Mapping[str, float]) -> str:
+def pairing_sentence(
+    pairs: Mapping[str, str],
+    lambdas: Mapping[str, float],
+    outputs: Sequence[str] | None = None,
+    inputs: Sequence[str] | None = None,
+) -> str:
     """"pair xD-L, xB-V; lambda11 = 1.8" from a pairing and the steady-state relative gains.
 
     Parameters
@@ -243,8 +251,19 @@ def pairing_sentence(pairs: Mapping[str, str], lambdas: Mapping[str, float]) -> 
     pairs
         Output -> input, in output order.
     lambdas
-        Output -> steady-state relative gain of its pair (lambda_ii of the reordered RGA).
+        Output -> steady-state relative gain of its pair.
+    outputs, inputs
+        Row and column order of the RGA, for the indices of lambda_ij (default: the pairing's order,
+        i.e. a diagonal pairing). For a 2x2 plant only the first relative gain is quoted (the other
+        equals it).
     """
+    outs = list(outputs) if outputs is not None else list(pairs)
+    ins = list(inputs) if inputs is not None else list(pairs.values())
     body = ", ".join(f"{y}-{u}" for y, u in pairs.items())
-    lam = ", ".join(f"lambda{i + 1}{i + 1} = {fmt_num(lambdas[y], 3)}" for i, y in enumerate(pairs))
+    items = list(pairs.items())
+    if len(items) == 2:
+        items = items[:1]
+    lam = ", ".join(
+        f"lambda{outs.index(y) + 1}{ins.index(u) + 1} = {fmt_num(lambdas[y], 3)}" for y, u in items
+    )
     return f"pair {body}; {lam}"

@@ -1,0 +1,590 @@
+"""Compute everything a C&R report shows, from a scaled plant P(s), Pd(s) (METHODS.md sections 7, 8).
+
+:func:`analyse` calls the analyser of :mod:`crbridge.analysis` (RGA, DRGA, condition number,
+pairing, Niederlinski index, IMC-PI, disturbance cost maps, uncontrolled offsets) on the scaled
+plant and gathers the numbers into an :class:`Analysis`, together with the verdicts in words
+(:mod:`crbridge.report.verdicts`). The report writers (:mod:`crbridge.report.html`,
+:mod:`crbridge.report.tables`, :mod:`crbridge.plots`) only present what is stored here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from crbridge.errors import AnalysisError, NonSquareError
+from crbridge.report.verdicts import (
+    SaturationVerdict,
+    fmt_num,
+    pairing_sentence,
+    saturation_verdict,
+    saturation_verdict_1d,
+)
+
+__all__ = ["Analysis", "analyse", "fopdt_of"]
+
+
+@dataclass
+class Analysis:
+    """The numbers and verdicts of one C&R analysis (everything the report shows).
+
+    All gains are scaled by the allowed changes (METHODS.md section 2) unless named ``*_unscaled``.
+    Frequencies in rad per :attr:`time_unit`.
+    """
+
+    name: str
+    outputs: list[str]
+    mvs: list[str]
+    dvs: list[str]
+    time_unit: str
+    gains: pd.DataFrame
+    gains_d: pd.DataFrame | None
+    rga: pd.DataFrame
+    condition_number: float
+    pairings: pd.DataFrame | None
+    pairing: dict[str, str]
+    niederlinski: float | None
+    tuning: pd.DataFrame | None
+    w: np.ndarray
+    drga: np.ndarray | None = None
+    directions_deg: np.ndarray | None = None
+    direction_vectors: np.ndarray | None = None
+    dc_map: dict[str, np.ndarray] | None = None
+    dc_steady: pd.DataFrame | None = None
+    saturation: list[SaturationVerdict] = field(default_factory=list)
+    saturation_table: pd.DataFrame | None = None
+    uncontrolled: pd.DataFrame | None = None
+    dynamics: pd.DataFrame | None = None
+    diagnostics: pd.DataFrame | None = None
+    gains_unscaled: pd.DataFrame | None = None
+    gains_d_unscaled: pd.DataFrame | None = None
+    ranges: dict[str, float] = field(default_factory=dict)
+    dynamic: bool = True
+    verdicts: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    provenance: dict[str, Any] = field(default_factory=dict)
+    tuning_caption: str = ""
+    controlled: list[str] = field(default_factory=list)
+
+    # --- presentation helpers -----------------------------------------------------------------
+    def subtitle(self) -> str:
+        """One line: sizes, frequency range and whether dynamics were used."""
+        dyn = (
+            f"dynamic model, w = {fmt_num(self.w[0])}-{fmt_num(self.w[-1])} rad/{self.time_unit}"
+            if self.dynamic else "steady-state gains only (no dynamics)"
+        )
+        return (
+            f"{len(self.controlled)} controlled outputs ({', '.join(self.controlled)}), {len(self.mvs)} MVs "
+            f"({', '.join(self.mvs)}), {len(self.dvs)} disturbances ({', '.join(self.dvs) or 'none'}); {dyn}"
+        )
+
+    def text_summary(self) -> str:
+        """The terminal summary printed by ``crbridge run``/``analyse``: verdicts and main tables."""
+        from crbridge.report.tables import text_table
+
+        lines = [f"C&R analysis: {self.name}", self.subtitle(), "", "Verdicts:"]
+        lines += [f"  - {v}" for v in self.verdicts]
+        if self.notes:
+            lines += ["", "Notes:"] + [f"  - {n}" for n in self.notes]
+        lines += ["", "Scaled steady-state gains P(0):", text_table(self.gains)]
+        if self.gains_d is not None:
+            lines += ["", "Scaled steady-state gains Pd(0):", text_table(self.gains_d)]
+        lines += ["", f"RGA (steady state), condition number {self.condition_number:.4g}:", text_table(self.rga)]
+        if self.pairings is not None:
+            lines += ["", "Pairings (best first):", text_table(self.pairings.head(6))]
+        if self.tuning is not None:
+            lines += ["", "IMC-PI tuning:", text_table(self.tuning)]
+        if self.dc_steady is not None:
+            lines += ["", "Steady-state disturbance cost:", text_table(self.dc_steady)]
+        if self.uncontrolled is not None:
+            lines += ["", "Uncontrolled outputs (controlled ones held):", text_table(self.uncontrolled)]
+        if self.dynamics is not None:
+            lines += ["", "Dynamics, heuristic vs identified:", text_table(self.dynamics)]
+        return "\n".join(lines)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data for ``--json``: verdicts, tables (as nested dicts) and key numbers."""
+        def tab(df: pd.DataFrame | None) -> Any:
+            if df is None:
+                return None
+            return json_frame(df)
+
+        return {
+            "name": self.name,
+            "outputs": self.outputs,
+            "controlled": self.controlled,
+            "mvs": self.mvs,
+            "dvs": self.dvs,
+            "time_unit": self.time_unit,
+            "dynamic": self.dynamic,
+            "verdicts": self.verdicts,
+            "notes": self.notes,
+            "gains": tab(self.gains),
+            "gains_d": tab(self.gains_d),
+            "gains_unscaled": tab(self.gains_unscaled),
+            "rga": tab(self.rga),
+            "condition_number": self.condition_number,
+            "pairing": self.pairing,
+            "pairings": tab(self.pairings),
+            "niederlinski": self.niederlinski,
+            "tuning": tab(self.tuning),
+            "dc_steady": tab(self.dc_steady),
+            "saturation": [s.as_dict() for s in self.saturation],
+            "uncontrolled": tab(self.uncontrolled),
+            "dynamics": tab(self.dynamics),
+            "w_range": [float(self.w[0]), float(self.w[-1])],
+            "ranges": self.ranges,
+            "provenance": self.provenance,
+        }
+
+
+def json_frame(df: pd.DataFrame) -> dict[str, Any]:
+    """DataFrame -> ``{"index": [...], "columns": [...], "data": [[...]]}`` with NaN as None."""
+    def clean(v: Any) -> Any:
+        if isinstance(v, (float, np.floating)):
+            return None if not math.isfinite(float(v)) else float(v)
+        if isinstance(v, (np.integer,)):
+            return int(v)
+        if isinstance(v, (np.bool_,)):
+            return bool(v)
+        return v
+
+    return {
+        "index": [str(i) for i in df.index],
+        "columns": [str(c) for c in df.columns],
+        "data": [[clean(v) for v in row] for row in df.itertuples(index=False, name=None)],
+    }
+
+
+# --- FOPDT of one element (for IMC-PI) --------------------------------------------------------------
+def fopdt_of(model: Any, output: str, input_: str, w: np.ndarray | None = None) -> tuple[float, float, float, str]:
+    """First order plus dead time (Kp, tau, theta) of one element of a plant, for IMC-PI tuning.
+
+    A :class:`~crbridge.lti.TransferMatrix` element with one lag is taken as it is; with several
+    lags Skogestad's half rule folds the smaller ones (the largest lag gets half of the second one,
+    theta gets the other half plus the rest); leads are ignored (noted). Any other frequency model
+    (an assembled flowsheet) is fitted: the gain from s = 0, then tau and theta from the frequency
+    where the phase reaches -90 deg ... by least squares on |g| and arg g over ``w`` (METHODS.md
+    section 8).
+
+    Returns
+    -------
+    tuple
+        ``(Kp, tau, theta, how)`` with times in the model's time unit and ``how`` a short note.
+    """
+    from crbridge.lti import TransferMatrix
+
+    if isinstance(model, TransferMatrix):
+        el = model.element(output, input_)
+        k = float(el.gain)
+        if getattr(el, "num", None) is None and el.second_order is None:
+            taus = sorted((float(t) for t in el.tau), reverse=True)
+            theta = float(el.theta)
+            if not taus:
+                return k, 0.0, theta, "pure gain/delay"
+            if len(taus) == 1:
+                return k, taus[0], theta, "first order" + (" (lead ignored)" if el.lead else "")
+            tau = taus[0] + taus[1] / 2
+            theta += taus[1] / 2 + sum(taus[2:])
+            return k, tau, theta, "half rule"
+    return _fit_fopdt(model, output, input_, w)
+
+
+def _fit_fopdt(model: Any, output: str, input_: str, w: np.ndarray | None) -> tuple[float, float, float, str]:
+    from scipy.optimize import least_squares
+
+    i = list(model.outputs).index(output)
+    j = list(model.inputs).index(input_)
+    k = float(model.gain_matrix()[i, j])
+    if k == 0.0:
+        return 0.0, 0.0, 0.0, "zero gain"
+    ww = np.logspace(-4, 1, 120) if w is None else np.asarray(w, dtype=float)
+    g = model.freqresp(ww)[:, i, j] / k  # normalised response, 1 at w -> 0
+    mag = np.abs(g)
+    # fit where the normalised response is still significant (the dominant lag region)
+    sel = mag > 0.05
+    if sel.sum() < 4:
+        sel = np.ones_like(sel)
+    wf, gf = ww[sel], g[sel]
+
+    def resid(p: np.ndarray) -> np.ndarray:
+        tau, theta = np.exp(p[0]), np.exp(p[1])
+        model_g = np.exp(-1j * wf * theta) / (1j * wf * tau + 1)
+        r = model_g - gf
+        return np.concatenate([r.real, r.imag])
+
+    tau0 = 1.0 / ww[np.argmin(np.abs(mag - 0.707))] if np.any(mag < 0.707) else 1.0
+    best = least_squares(resid, x0=[np.log(tau0), np.log(max(tau0 * 0.05, 1e-6))])
+    tau, theta = float(np.exp(best.x[0])), float(np.exp(best.x[1]))
+    if theta < 1e-6 * max(tau, 1.0):
+        theta = 0.0
+    return k, tau, theta, "fitted to frequency response"
+
+
+# --- the analysis ---------------------------------------------------------------------------------
+def _directions(options: Any, dvs: list[str]) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(angles in degrees or None, direction vectors (n, ndv))."""
+    nd = len(dvs)
+    spec = getattr(options, "directions", 181)
+    if nd == 0:
+        return None, None
+    if nd == 1:
+        return None, np.ones((1, 1))
+    if nd == 2:
+        if isinstance(spec, int):
+            phi = np.linspace(0.0, 180.0, spec)
+        elif spec and isinstance(spec[0], (list, tuple)):
+            vecs = np.asarray(spec, dtype=float)
+            return None, vecs
+        else:
+            phi = np.asarray(spec, dtype=float)
+        rad = np.radians(phi)
+        return phi, np.column_stack([np.cos(rad), np.sin(rad)])
+    if isinstance(spec, list) and spec and isinstance(spec[0], (list, tuple)):
+        vecs = np.asarray(spec, dtype=float)
+        if vecs.shape[1] != nd:
+            msg = f"analysis.directions: each direction needs {nd} numbers (one per disturbance {dvs})"
+            raise AnalysisError(msg, key="analysis.directions")
+        return None, vecs
+    return None, np.eye(nd)
+
+
+def analyse(
+    P: Any,
+    Pd: Any | None,
+    options: Any,
+    *,
+    name: str = "study",
+    controlled: Sequence[str] | None = None,
+    ranges: Mapping[str, float] | None = None,
+    dynamic: bool = True,
+    dynamics_table: pd.DataFrame | None = None,
+    diagnostics: pd.DataFrame | None = None,
+    gains_unscaled: pd.DataFrame | None = None,
+    gains_d_unscaled: pd.DataFrame | None = None,
+    notes: Sequence[str] = (),
+    provenance: Mapping[str, Any] | None = None,
+) -> Analysis:
+    """Run the C&R analysis of a scaled plant and phrase the verdicts (METHODS.md sections 7, 8).
+
+    Parameters
+    ----------
+    P, Pd
+        Scaled plant (:class:`~crbridge.lti.FrequencyModel`, inputs scaled by their allowed change);
+        ``Pd`` may be ``None`` (no disturbances).
+    options
+        :class:`~crbridge.studyfile.AnalysisOptions` (frequency range, directions, lambda, pairing).
+    name
+        Study name for the report.
+    controlled
+        Outputs to control when P has more outputs than inputs (default: ``options.controlled``,
+        else all outputs).
+    ranges
+        Allowed changes (model units) of the inputs, to express Kc in model units too.
+    dynamic
+        Whether P carries dynamics (False: steady-state gains only; frequency plots are skipped).
+    dynamics_table
+        Heuristic vs identified dynamics table, when available.
+    diagnostics
+        Per-column perturbation diagnostics, when available.
+    gains_unscaled, gains_d_unscaled
+        Unscaled gains for the report.
+    notes
+        Extra notes for the report (heuristic defaults used, fallbacks).
+    provenance
+        Facts about where the numbers came from (adapter, model hash, versions).
+
+    Returns
+    -------
+    Analysis
+
+    Raises
+    ------
+    AnalysisError
+        Singular or ill-conditioned gains, a non-square plant without ``controlled``.
+    """
+    from crbridge import condition_number, drga, niederlinski, recommend_pairing, rga
+
+    outputs = list(P.outputs)
+    mvs = list(P.inputs)
+    dvs = list(Pd.inputs) if Pd is not None else []
+    ctrl = list(controlled or getattr(options, "controlled", None) or outputs)
+    unknown = [c for c in ctrl if c not in outputs]
+    if unknown:
+        msg = f"controlled outputs {unknown} are not outputs of the plant {outputs}"
+        raise AnalysisError(msg, key="analysis.controlled")
+    if len(ctrl) != len(mvs):
+        msg = (
+            f"the plant has {len(ctrl)} controlled outputs {ctrl} and {len(mvs)} MVs {mvs}; the RGA, pairing "
+            "and disturbance cost need a square plant: list as many outputs as MVs in analysis.controlled"
+        )
+        raise NonSquareError(msg, shape=(len(ctrl), len(mvs)))
+    time_unit = getattr(P, "time_unit", None) or getattr(options, "time_unit", "min")
+    Pc = P.select(outputs=ctrl) if hasattr(P, "select") else _RowSelect(P, ctrl)
+    uncontrolled_names = [o for o in outputs if o not in ctrl]
+    K = np.asarray(P.gain_matrix(), dtype=float)
+    Kc = K[[outputs.index(c) for c in ctrl]]
+    gains = pd.DataFrame(K, index=outputs, columns=mvs)
+    gains_d = pd.DataFrame(np.asarray(Pd.gain_matrix(), dtype=float), index=outputs, columns=dvs) if dvs else None
+    gains_c = pd.DataFrame(Kc, index=ctrl, columns=mvs)
+
+    lam0 = rga(gains_c)
+    cn = float(condition_number(gains_c))
+    w = np.logspace(np.log10(options.w_min), np.log10(options.w_max), options.n_w)
+
+    # --- pairing ---------------------------------------------------------------------------------
+    band = None
+    if dynamic:
+        band = w
+        if getattr(options, "closed_loop_tau", None):
+            wc = 1.0 / float(options.closed_loop_tau)
+            band = np.logspace(np.log10(wc / 3), np.log10(wc * 3), 30)
+    pair_table = recommend_pairing(Pc if dynamic else gains_c, w=band) if len(ctrl) > 1 else None
+    pairs_col = None if pair_table is None else list(pair_table["pairs"])
+    if getattr(options, "pairing", "auto") == "auto":
+        if pair_table is None:
+            pairing = {ctrl[0]: mvs[0]}
+        else:
+            ok = pair_table[pair_table["feasible"]]
+            if ok.empty:
+                reasons = "; ".join(f"{r.pairing}: {r.reason}" for r in pair_table.itertuples())
+                msg = f"no workable pairing: every candidate is rejected ({reasons})"
+                raise AnalysisError(msg)
+            first = int(np.flatnonzero(pair_table["feasible"].to_numpy())[0])
+            pairing = {str(y): str(u) for y, u in pairs_col[first]}
+    else:
+        pairing = {y: options.pairing[y] for y in ctrl}
+    ni = float(niederlinski(gains_c, pairing)) if len(ctrl) > 1 else None
+    if pair_table is not None:
+        pair_table = pair_table.drop(columns=["pairs"])
+    lambdas = {y: float(lam0.loc[y, u]) for y, u in pairing.items()}
+
+    # --- DRGA --------------------------------------------------------------------------------------
+    drga_vals = None
+    if dynamic and len(ctrl) > 1:
+        drga_vals = np.asarray(drga(Pc, w).values, dtype=float)
+
+    # --- IMC-PI ------------------------------------------------------------------------------------
+    tuning, tcap, tnotes = _tuning(Pc, pairing, options, ranges or {}, w, dynamic)
+
+    # --- disturbance cost -----------------------------------------------------------------------
+    phi, D = _directions(options, dvs)
+    dc_map = dc_steady = sat_table = None
+    saturation: list[SaturationVerdict] = []
+    uncontrolled = None
+    if dvs and D is not None:
+        from crbridge import dc_map as _dc_map
+        from crbridge import disturbance_cost, uncontrolled_offset
+
+        norm = 2 if options.norm == "2" else "inf"
+        sel = ctrl if uncontrolled_names else None
+        labels = _direction_labels(phi, D, dvs)
+        cost = disturbance_cost(P, Pd, D, outputs=sel, norm=norm)
+        mag = np.asarray(np.abs(cost.u[0]), dtype=float)  # (ndir, nu), steady state
+        data = {f"|u| {m}": mag[:, k] for k, m in enumerate(mvs)}
+        data["DC (" + ("2-norm" if norm == 2 else "inf-norm") + ")"] = np.asarray(
+            np.linalg.norm(mag, axis=1) if norm == 2 else mag.max(axis=1), dtype=float)
+        dc_steady = pd.DataFrame(data, index=pd.Index(labels, name="direction"))
+        if phi is not None and len(phi) > 13:  # keep the steady table readable: every 15 deg
+            keep = np.isin(np.round(phi, 6), np.arange(0, 181, 15))
+            if keep.sum() >= 2:
+                dc_steady = dc_steady.loc[keep]
+        if phi is not None:
+            m = _dc_map(P, Pd, w, angles=phi, outputs=sel, norm=norm)
+        else:
+            m = _dc_map(P, Pd, w, directions=D, outputs=sel, norm=norm)
+        uw = np.asarray(m.values, dtype=float)  # (nw, ndir, nu)
+        if phi is not None:
+            dc_map = {mv: uw[:, :, k].T for k, mv in enumerate(mvs)}
+            saturation = [saturation_verdict(mv, w, phi, dc_map[mv], time_unit=time_unit) for mv in mvs]
+        else:
+            dc_map = {mv: uw[:, :, k].T for k, mv in enumerate(mvs)}
+            for k, mv in enumerate(mvs):
+                for n, lab in enumerate(labels):
+                    dist_name = lab if len(dvs) == 1 else f"d = {lab}"
+                    saturation.append(saturation_verdict_1d(mv, w, uw[:, n, k], disturbance=dist_name,
+                                                            time_unit=time_unit))
+        sat_table = pd.DataFrame(
+            [{"MV": s.mv, "disturbance": s.disturbance or "all directions", "max DC": s.max_dc,
+              "saturates": s.saturates, "onset w": s.w_onset,
+              "at steady state": any(r.steady_state for r in s.ranges),
+              "directions (deg)": "; ".join(
+                  f"{r.phi_from_deg:g}-{r.phi_to_deg:g}" for r in s.ranges) if phi is not None else ""}
+             for s in saturation]
+        ).set_index("MV")
+        if uncontrolled_names:
+            off = uncontrolled_offset(P, Pd, ctrl, D)
+            vals = np.asarray(off, dtype=float).reshape(len(D), len(uncontrolled_names))
+            uncontrolled = pd.DataFrame(vals, index=pd.Index(labels, name="direction"),
+                                        columns=[f"change of {o}" for o in uncontrolled_names])
+            if dc_steady is not None and len(dc_steady) < len(uncontrolled):
+                uncontrolled = uncontrolled.loc[dc_steady.index]
+        if not dynamic:
+            from dataclasses import replace
+
+            saturation = [replace(s, steady_only=True) for s in saturation]
+
+    notes = [*notes, *tnotes]
+    verdicts = _verdicts(pairing, lambdas, lam0, ni, cn, saturation, tuning, drga_vals, w, ctrl, mvs,
+                         dynamic, time_unit, bool(dvs))
+    return Analysis(
+        name=name, outputs=outputs, mvs=mvs, dvs=dvs, time_unit=time_unit, gains=gains, gains_d=gains_d,
+        rga=lam0, condition_number=cn, pairings=pair_table, pairing=pairing, niederlinski=ni,
+        tuning=tuning, w=w, drga=drga_vals, directions_deg=phi, direction_vectors=D, dc_map=dc_map,
+        dc_steady=dc_steady, saturation=saturation, saturation_table=sat_table, uncontrolled=uncontrolled,
+        dynamics=dynamics_table, diagnostics=diagnostics, gains_unscaled=gains_unscaled,
+        gains_d_unscaled=gains_d_unscaled, ranges=dict(ranges or {}), dynamic=dynamic, verdicts=verdicts,
+        notes=list(notes), provenance=dict(provenance or {}), tuning_caption=tcap, controlled=ctrl,
+    )
+
+
+class _RowSelect:
+    """Row selection of a FrequencyModel that has no ``select`` (e.g. an assembled flowsheet)."""
+
+    def __init__(self, base: Any, rows: Sequence[str]) -> None:
+        self.base = base
+        self.idx = [list(base.outputs).index(r) for r in rows]
+        self.outputs = list(rows)
+        self.inputs = list(base.inputs)
+        self.time_unit = getattr(base, "time_unit", "min")
+
+    def evaluate(self, s: Any) -> np.ndarray:
+        return self.base.evaluate(s)[:, self.idx, :]
+
+    def freqresp(self, w: Any) -> np.ndarray:
+        return self.base.freqresp(w)[:, self.idx, :]
+
+    def gain_matrix(self) -> np.ndarray:
+        return np.asarray(self.base.gain_matrix())[self.idx]
+
+
+def _direction_labels(phi: np.ndarray | None, D: np.ndarray, dvs: list[str]) -> list[str]:
+    if phi is not None:
+        return [f"{p:g} deg" for p in phi]
+    if len(dvs) == 1:
+        return [dvs[0]]
+    return ["[" + ", ".join(f"{x:g}" for x in row) + "]" for row in D]
+
+
+def _tuning(Pc: Any, pairing: Mapping[str, str], options: Any, ranges: Mapping[str, float], w: np.ndarray,
+            dynamic: bool) -> tuple[pd.DataFrame | None, str, list[str]]:
+    """IMC-PI table of the paired loops (METHODS.md section 8) and notes about how it was obtained."""
+    from crbridge import imc_pi
+    from crbridge.errors import ValidationError
+    from crbridge.lti import Element, TransferMatrix
+
+    notes: list[str] = []
+    if not dynamic:
+        notes.append("no IMC-PI tuning: the plant has no dynamics (steady-state gains only)")
+        return None, "", notes
+    lam = getattr(options, "lambda_", None)
+    tau_cl = getattr(options, "closed_loop_tau", None)
+    table = None
+    if isinstance(Pc, TransferMatrix):
+        try:
+            table = imc_pi(Pc, dict(pairing), lam=lam, tau_cl=tau_cl)
+        except ValidationError:
+            table = None
+    if table is None:  # an assembled plant or elements without a FOPDT form: fit each paired element
+        rows = []
+        for y, u in pairing.items():
+            k, tau, theta, how = fopdt_of(Pc, y, u, w)
+            lv = lam.get(f"{y}-{u}", lam.get(y)) if isinstance(lam, dict) else lam
+            tv = tau_cl
+            if (lv is None and tv is None and theta <= 0) or (tau <= 0 and theta <= 0):
+                notes.append(f"loop {y}-{u}: no IMC-PI tuning: no dead time, so lambda = 2 theta is 0; "
+                             "give analysis.closed_loop_tau or analysis.lambda")
+                continue
+            res = imc_pi(Element(k=k, tau=(tau,) if tau > 0 else (), theta=theta), lam=lv, tau_cl=tv)
+            d = res.to_dict()
+            d["loop"] = f"{y}-{u}"
+            d["approximation"] = how
+            rows.append(d)
+        if not rows:
+            return None, "", notes
+        table = pd.DataFrame(rows).set_index("loop").rename(columns={"lam": "lambda"})
+    table = table.copy()
+    loops = [str(i) for i in table.index]
+    table["Kc (MV units)"] = [
+        float(table.loc[lp, "Kc"]) * float(ranges.get(lp.split("-", 1)[1], 1.0)) for lp in loops
+    ]
+    keep = [c for c in ("Kp", "tau", "theta", "lambda", "Kc", "tau_i", "Kc (MV units)", "action",
+                        "approximation") if c in table.columns]
+    cap = ("IMC-PI (Rivera et al., METHODS.md section 8): tau_i = tau + theta/2, Kc = tau_i/(Kp lambda), "
+           "lambda = max(2 theta, closed-loop tau) unless given; Kc in scaled MV units (fraction of the "
+           "allowed change) per output unit, and in MV model units")
+    return table[keep], cap, notes
+
+
+def _as_mapping(res: Any) -> dict[str, Any]:
+    if isinstance(res, Mapping):
+        return dict(res)
+    if isinstance(res, pd.Series):
+        return res.to_dict()
+    if hasattr(res, "_asdict"):
+        return res._asdict()
+    if hasattr(res, "__dataclass_fields__"):
+        from dataclasses import asdict
+
+        return asdict(res)
+    return dict(vars(res))
+
+
+def _verdicts(pairing: Mapping[str, str], lambdas: Mapping[str, float], lam0: pd.DataFrame, ni: float | None,
+              cn: float, saturation: list[SaturationVerdict], tuning: pd.DataFrame | None, drga_vals: np.ndarray | None,
+              w: np.ndarray, ctrl: list[str], mvs: list[str], dynamic: bool, time_unit: str,
+              has_dv: bool) -> list[str]:
+    out = []
+    if len(ctrl) > 1:
+        out.append(pairing_sentence(pairing, lambdas, ctrl, mvs))
+    else:
+        out.append(f"single loop {ctrl[0]}-{mvs[0]}")
+    bad = [f"{y}-{u}" for y, u in pairing.items() if lambdas[y] < 0]
+    if bad:
+        out.append(f"warning: negative steady-state relative gain for {', '.join(bad)}")
+    big = [f"{y}-{u} ({fmt_num(lambdas[y], 3)})" for y, u in pairing.items() if lambdas[y] > 5]
+    if big:
+        out.append(f"large relative gains {', '.join(big)}: sensitive to model error")
+    if ni is not None:
+        out.append(f"Niederlinski index {fmt_num(ni, 3)}" + (
+            ": the pairing is unstable with integral action" if ni < 0 else " (> 0: stable with integral action)"
+        ))
+    out.append(f"condition number of the scaled gains {fmt_num(cn, 3)}")
+    if drga_vals is not None:
+        out.extend(_drga_verdicts(drga_vals, w, ctrl, mvs, pairing, time_unit))
+    for s in saturation:
+        out.append(str(s))
+    if has_dv and saturation and not any(s.saturates for s in saturation):
+        span = f"over {fmt_num(w[0])}-{fmt_num(w[-1])} rad/{time_unit}" if dynamic else "at steady state"
+        out.append(f"no MV saturates for any disturbance direction {span}")
+    for loop, row in (tuning.iterrows() if tuning is not None else ()):
+        out.append(
+            f"{loop}: Kc = {fmt_num(row['Kc'], 3)}, tau_i = {fmt_num(row['tau_i'], 3)} {time_unit} "
+            f"(lambda = {fmt_num(row['lambda'], 3)} {time_unit}, {row['action']} acting)"
+        )
+    return out
+
+
+def _drga_verdicts(drga_vals: np.ndarray, w: np.ndarray, ctrl: list[str], mvs: list[str],
+                   pairing: Mapping[str, str], time_unit: str) -> list[str]:
+    """Say where an unpaired element dominates its paired one on the DRGA."""
+    out = []
+    for i, y in enumerate(ctrl):
+        j = mvs.index(pairing[y])
+        paired = drga_vals[:, i, j]
+        for k, u in enumerate(mvs):
+            if k == j:
+                continue
+            dom = drga_vals[:, i, k] > paired
+            if dom.any():
+                idx = np.flatnonzero(dom)
+                out.append(
+                    f"DRGA: {y}-{u} dominates the paired {y}-{pairing[y]} for "
+                    f"{fmt_num(w[idx[0]])} < w < {fmt_num(w[idx[-1]])} rad/{time_unit}"
+                )
+    return out

@@ -1,0 +1,118 @@
+"""The self-contained HTML summary of a C&R study (figures embedded as base64 PNG).
+
+:func:`render_html` turns an :class:`~crbridge.report.analysis.Analysis` and its figures into one
+HTML document with no external references: the verdicts in words first, then the tables (gains,
+RGA, pairing, IMC-PI tuning, steady-state DC, saturation, heuristic vs identified dynamics), the
+figures and the provenance.
+"""
+
+from __future__ import annotations
+
+import html
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+if TYPE_CHECKING:  # pragma: no cover
+    from crbridge.report.analysis import Analysis
+
+__all__ = ["render_html"]
+
+_CSS = """
+body { font-family: system-ui, -apple-system, Segoe UI, Helvetica, Arial, sans-serif; margin: 2em auto;
+       max-width: 70em; color: #222; line-height: 1.45; padding: 0 1em; }
+h1 { font-size: 1.6em; margin-bottom: 0.2em; } h2 { font-size: 1.2em; margin-top: 1.8em;
+       border-bottom: 1px solid #ccc; }
+.sub { color: #666; margin-top: 0; }
+ul.verdicts li { margin: 0.3em 0; }
+table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.92em; }
+th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
+th { background: #f3f3f3; }
+td.neg { color: #a00; }
+figure { margin: 1em 0; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { color: #555; font-size: 0.9em; }
+.notes li { color: #555; }
+"""
+
+
+def _table(df: pd.DataFrame | None, digits: int = 4, caption: str | None = None) -> str:
+    if df is None or df.empty:
+        return ""
+    def fmt(x: object) -> str:
+        if isinstance(x, (float, np.floating)):
+            return "" if not np.isfinite(x) else f"{x:.{digits}g}"
+        return html.escape(str(x))
+    body = pd.DataFrame(df).map(fmt).to_html(escape=False, border=0, classes="data", na_rep="")
+    cap = f"<p class='sub'>{html.escape(caption)}</p>" if caption else ""
+    return cap + body
+
+
+def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] | None = None) -> str:
+    """Render the report as one self-contained HTML document.
+
+    Parameters
+    ----------
+    analysis
+        The computed analysis (numbers and verdicts).
+    figures_b64
+        Figure name -> (caption, base64 PNG) to embed.
+
+    Returns
+    -------
+    str
+        The HTML text (UTF-8, no external references).
+    """
+    a = analysis
+    esc = html.escape
+    parts: list[str] = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>crbridge report: {esc(a.name)}</title><style>{_CSS}</style></head><body>",
+        f"<h1>C&amp;R report: {esc(a.name)}</h1>",
+        f"<p class='sub'>{esc(a.subtitle())}</p>",
+        "<h2>Verdicts</h2><ul class='verdicts'>",
+        *[f"<li>{esc(v)}</li>" for v in a.verdicts],
+        "</ul>",
+    ]
+    if a.notes:
+        parts += ["<ul class='notes'>", *[f"<li>{esc(n)}</li>" for n in a.notes], "</ul>"]
+    parts.append("<h2>Steady-state gains</h2>")
+    parts.append(_table(a.gains, caption="Scaled P(0): output change per full allowed change of each MV"))
+    if a.gains_d is not None:
+        parts.append(_table(a.gains_d, caption="Scaled Pd(0): output change per full disturbance bound"))
+    if a.gains_unscaled is not None:
+        parts.append(_table(a.gains_unscaled, caption="Unscaled P(0), model units"))
+    parts.append("<h2>Relative gain array and pairing</h2>")
+    parts.append(_table(a.rga, caption=f"Steady-state RGA (condition number of scaled P(0): "
+                                       f"{a.condition_number:.4g})"))
+    parts.append(_table(a.pairings, caption="Candidate pairings, best first"))
+    parts.append("<h2>IMC-PI tuning</h2>")
+    parts.append(_table(a.tuning, caption=a.tuning_caption))
+    if a.dc_steady is not None:
+        parts.append("<h2>Disturbance cost</h2>")
+        parts.append(_table(a.dc_steady, caption="Steady-state DC and per-MV |u| for each disturbance "
+                                                 "direction (scaled; > 1 means the MV saturates)"))
+        parts.append(_table(a.saturation_table, caption="Where each MV saturates on the DC map"))
+    if a.uncontrolled is not None:
+        parts.append("<h2>Uncontrolled outputs</h2>")
+        parts.append(_table(a.uncontrolled, caption="Steady-state offset of the uncontrolled outputs with "
+                                                    "the controlled ones held perfectly"))
+    if a.dynamics is not None:
+        parts.append("<h2>Dynamics: heuristic vs identified</h2>")
+        parts.append(_table(a.dynamics))
+    for _name, (caption, b64) in (figures_b64 or {}).items():
+        parts.append(
+            f"<figure><img alt='{esc(caption)}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption>{esc(caption)}</figcaption></figure>"
+        )
+    if a.diagnostics is not None:
+        parts.append("<h2>Perturbation diagnostics</h2>")
+        parts.append(_table(a.diagnostics))
+    if a.provenance:
+        parts.append("<h2>Provenance</h2><table>")
+        parts += [f"<tr><th>{esc(str(k))}</th><td style='text-align:left'>{esc(str(v))}</td></tr>"
+                  for k, v in a.provenance.items()]
+        parts.append("</table>")
+    parts.append("</body></html>")
+    return "\n".join(p for p in parts if p)

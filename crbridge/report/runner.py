@@ -1,0 +1,517 @@
+"""From a study file to a written report: the pipeline behind ``crbridge run``, ``demo`` and ``analyse``.
+
+1. :func:`resolve_model_ref` turns ``"bundled-fmu:pg_cstr"`` (FMI 2.0) or ``"bundled-fmu3:pg_cstr"``
+   into the path of the project's FMU, building it with gcc when needed (``crbridge_fmus.build``).
+2. A ``model`` study runs the perturbation engine (:func:`crbridge.run_study`, resumable study
+   directory ``<out>/study``) and :func:`build_plant` turns its gains and holdups into P(s), Pd(s):
+   one part from the model's single holdup (or per-output holdups in series), or component parts
+   recombined by the connections (:class:`crbridge.Flowsheet`); dynamics from
+   :mod:`crbridge.heuristics` via :func:`crbridge.parts.part_model` (METHODS.md sections 5, 6).
+   A ``plant`` or ``flowsheet`` study gives P(s), Pd(s) directly.
+3. :func:`crbridge.report.analysis.analyse` computes the C&R measures and verdicts and
+   :func:`crbridge.report.write_report` writes the report.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from crbridge.errors import StudyFileError, ValidationError
+from crbridge.report.analysis import Analysis, analyse
+
+__all__ = [
+    "DEMO_STUDY",
+    "RunOutcome",
+    "analyse_model_file",
+    "build_plant",
+    "demo",
+    "resolve_model_ref",
+    "run_study_file",
+]
+
+_BUNDLED = {"bundled-fmu:": 2, "bundled-fmu2:": 2, "bundled-fmu3:": 3}
+
+#: The study ``crbridge demo`` runs: the propylene-glycol CSTR FMU (docs/models.md section 1).
+DEMO_STUDY = """\
+# crbridge demo: the propylene-glycol CSTR as an FMU (docs/models.md section 1)
+name = "PG CSTR (FMU)"
+description = "Water feed qw controls the reactor temperature against PO feed and feed temperature changes"
+model = "bundled-fmu:pg_cstr"          # the project's own FMU, built with gcc on first use
+adapter = "fmu"
+
+[adapter_options]
+interface = "me"
+# holdup of the reactor for the heuristics: volume V (m3) and outflow (q0 + qw)/60 m3/min at nominal
+holdups = { reactor = { kind = "vessel", volume_m3 = "V", flow_m3_per_min = 0.131350 } }
+
+[[manipulated]]
+name = "qw"                            # water feed, m3/h, nominally at mid-range
+allowed_change = 5.325
+
+[[disturbances]]
+name = "F_PO"                          # PO feed, kmol/h, +-50 %
+allowed_change = 9.356
+
+[[disturbances]]
+name = "T0"                            # feed temperature, degC, +-5 degC
+allowed_change = 5.0
+
+[[controlled]]
+name = "T_out"                         # reactor temperature, degC
+
+[heuristics]
+identify = true                        # also step the FMU and fit FOPDT models for comparison
+
+[analysis]
+w_min = 0.001                          # rad/min
+w_max = 10.0
+directions = 181                       # 0, 1, ..., 180 deg
+closed_loop_tau = 2.0                  # min: desired closed-loop time constant for IMC-PI
+
+[report]
+figures = ["dc_map", "drga", "dynamics"]
+"""
+
+
+@dataclass
+class RunOutcome:
+    """What a study run produced.
+
+    Attributes
+    ----------
+    analysis
+        The C&R analysis.
+    paths
+        Report files (see :func:`crbridge.report.write_report`).
+    failed
+        Inputs whose perturbed runs failed (left out of the analysis), as "name: message".
+    study_dir
+        The resumable study directory (model studies only).
+    result
+        The engine's :class:`~crbridge.results.StudyResult` (model studies only).
+    """
+
+    analysis: Analysis
+    paths: dict[str, Path]
+    failed: list[str]
+    study_dir: Path | None = None
+    result: Any = None
+
+
+def resolve_model_ref(ref: str | None, log: Callable[[str], None] | None = None) -> str | None:
+    """Resolve ``"bundled-fmu:NAME"`` / ``"bundled-fmu3:NAME"`` to a built FMU path; other refs unchanged.
+
+    Raises
+    ------
+    FMUError
+        The FMU cannot be built (unknown name, gcc missing, compile error).
+    """
+    if not isinstance(ref, str):
+        return ref
+    for prefix, version in _BUNDLED.items():
+        if ref.startswith(prefix):
+            from crbridge_fmus.build import build_fmu
+
+            name = ref[len(prefix):]
+            path = build_fmu(name, version)
+            if log is not None:
+                log(f"using the bundled FMU {name} (FMI {version}.0): {path}")
+            return str(path)
+    return ref
+
+
+# --- plant construction -----------------------------------------------------------------------------
+def _linear_plant(study: Any) -> tuple[Any, Any]:
+    from crbridge.lti import TransferMatrix
+
+    mvs = [m.name for m in study.manipulated]
+    dvs = [d.name for d in study.disturbances]
+    cvs = [c.name for c in study.controlled]
+    unit = study.analysis.time_unit
+    P = TransferMatrix(study.plant.P, inputs=mvs, outputs=cvs, time_unit=unit)
+    Pd = TransferMatrix(study.plant.Pd, inputs=dvs, outputs=cvs, time_unit=unit) if dvs else None
+    ranges = study.ranges()
+    P = P.scaled({m: ranges[m] for m in mvs})
+    if Pd is not None:
+        Pd = Pd.scaled({d: ranges[d] for d in dvs})
+    return P, Pd
+
+
+def _flowsheet_plant(study: Any) -> tuple[Any, Any]:
+    from crbridge.flowsheet import Flowsheet
+
+    data = {
+        "parts": {name: part.model_dump() for name, part in (study.flowsheet or {}).items()},
+        "connections": [[c.from_, c.to, c.gain] for c in study.connections],
+        "mvs": [m.name for m in study.manipulated],
+        "dvs": [d.name for d in study.disturbances],
+        "outputs": [c.name for c in study.controlled],
+        "ranges": study.ranges(),
+    }
+    fs = Flowsheet.from_dict(data)
+    return fs.plant(scaled=True)
+
+
+def _overrides(study: Any, part: str | None = None) -> dict[tuple[str, str], dict[str, Any]]:
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for o in study.heuristics.overrides:
+        if o.part is not None and o.part != part:
+            continue
+        value = {k: v for k, v in (("tau", o.tau), ("theta", o.theta), ("lead", o.lead)) if v is not None}
+        out[(o.output, o.input)] = value
+    return out
+
+
+def _filter_overrides(ov: dict[tuple[str, str], dict[str, Any]], outputs: list[str], inputs: list[str]
+                      ) -> dict[tuple[str, str], dict[str, Any]]:
+    res = {}
+    for (o, i), v in ov.items():
+        targets = [(o, x) for x in inputs] if i == "*" else [(o, i)]
+        for t in targets:
+            if t[0] in outputs and t[1] in inputs:
+                res[t] = v
+    return res
+
+
+def build_plant(study: Any, result: Any) -> tuple[Any, Any, bool, list[str], Any]:
+    """Scaled P(s), Pd(s) of a model study from its :class:`~crbridge.results.StudyResult`.
+
+    Returns
+    -------
+    tuple
+        ``(P, Pd, dynamic, notes, heuristic_unscaled)``: ``dynamic`` is False when no holdup data (or
+        heuristics disabled) left only steady-state gains; ``heuristic_unscaled`` is the unscaled
+        heuristic TransferMatrix of the whole model (for the comparison with identified dynamics) or
+        ``None``.
+    """
+    from crbridge.parts import part_model
+
+    notes: list[str] = []
+    mvs = [n for n in result.manipulated if _column_ok(result, n)]
+    dvs = [n for n in result.disturbances if _column_ok(result, n)]
+    ranges = dict(result.allowed_change)
+    cvs = list(result.outputs)
+    unit = str(result.provenance.get("time_unit", "min") or "min")
+    if study.parts and study.connections:
+        return (*_parts_plant(study, result, ranges), None)  # type: ignore[return-value]
+    holdups = dict(result.holdups or {})
+    gains = pd.concat([result.P[mvs], result.Pd[dvs]], axis=1) if dvs else result.P[mvs]
+    if not study.heuristics.enabled or not holdups:
+        why = "heuristics are disabled" if not study.heuristics.enabled else "the model reports no holdup data"
+        notes.append(f"steady-state analysis only: {why}; frequency-dependent measures are flat")
+        P, Pd = result.plant(drop_failed=True)
+        return P, Pd, False, notes, None
+    overrides = _filter_overrides(_overrides(study), cvs, mvs + dvs)
+    if len(holdups) == 1:
+        (hname, holdup), = holdups.items()
+        model = part_model(gains, holdup, overrides=overrides or None, time_unit=unit)
+        notes.append(f"dynamics from the holdup {hname!r} ({type(holdup).__name__}) by the METHODS.md "
+                     "section 5 heuristics")
+        notes.extend(_defaults_notes(holdup))
+    else:
+        per_output = getattr(study.heuristics, "output_holdups", None) or {}
+        missing = [c for c in cvs if c not in per_output]
+        if missing:
+            notes.append(
+                f"steady-state analysis only: the model reports several holdups {sorted(holdups)}; say which "
+                "ones each output sees in heuristics.output_holdups (or define parts and connections)"
+            )
+            P, Pd = result.plant(drop_failed=True)
+            return P, Pd, False, notes, None
+        model = _series_model(gains, holdups, per_output, overrides, unit)
+        notes.append("dynamics: each output lags through the holdups named in heuristics.output_holdups")
+    P = model.select(inputs=mvs).scaled({m: ranges[m] for m in mvs})
+    Pd = model.select(inputs=dvs).scaled({d: ranges[d] for d in dvs}) if dvs else None
+    return P, Pd, True, notes, model
+
+
+def _column_ok(result: Any, name: str) -> bool:
+    for c in result.columns:
+        if c.input == name:
+            return bool(c.gain) and bool(np.all(np.isfinite(c.gain)))
+    return False
+
+
+def _defaults_notes(holdup: Any) -> list[str]:
+    from crbridge.heuristics import dynamics_from_holdup
+
+    try:
+        dyn = dynamics_from_holdup(holdup)
+    except ValidationError:
+        return []
+    defaults = getattr(dyn, "defaults", {}) or {}
+    return [f"heuristic default: {k}: {v}" for k, v in defaults.items()]
+
+
+def _series_model(gains: pd.DataFrame, holdups: dict[str, Any], per_output: dict[str, list[str]],
+                  overrides: dict[tuple[str, str], dict[str, Any]], unit: str) -> Any:
+    from crbridge.heuristics import VesselDynamics, dynamics_from_holdup
+    from crbridge.lti import Element, TransferMatrix
+
+    rows = []
+    for out in gains.index:
+        taus: list[float] = []
+        theta = 0.0
+        for h in per_output[out]:
+            if h not in holdups:
+                msg = f"heuristics.output_holdups.{out}: no holdup {h!r}; the model reports {sorted(holdups)}"
+                raise ValidationError(msg, key=f"heuristics.output_holdups.{out}", value=h)
+            dyn = dynamics_from_holdup(holdups[h])
+            if not isinstance(dyn, VesselDynamics):
+                msg = f"heuristics.output_holdups.{out}: {h!r} is not a vessel; use parts for columns/exchangers"
+                raise ValidationError(msg, key=f"heuristics.output_holdups.{out}", value=h)
+            if dyn.tau:
+                taus.append(float(dyn.tau))
+            theta += float(dyn.theta or 0.0)
+        row = []
+        for inp in gains.columns:
+            o = overrides.get((out, inp), {})
+            tau = o.get("tau", taus)
+            row.append(Element(k=float(gains.loc[out, inp]), tau=tuple(np.atleast_1d(tau).tolist()),
+                               theta=float(o.get("theta", theta)), lead=tuple(np.atleast_1d(o.get("lead", [])))))
+        rows.append(row)
+    return TransferMatrix(rows, inputs=list(gains.columns), outputs=list(gains.index), time_unit=unit)
+
+
+def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any, Any, bool, list[str]]:
+    from crbridge.flowsheet import Flowsheet
+    from crbridge.parts import part_model
+
+    notes = []
+    parts = {}
+    for spec in study.parts:
+        pres = result.parts[spec.name]
+        hold = (pres.holdups or {}).get(spec.name) or (result.holdups or {}).get(spec.name)
+        if hold is None and len(pres.holdups or {}) == 1:
+            hold = next(iter(pres.holdups.values()))
+        ins = [i.name for i in spec.inputs]
+        outs = [o.name for o in spec.outputs]
+        ov = _filter_overrides(_overrides(study, spec.name), outs, ins)
+        if hold is None or not study.heuristics.enabled:
+            notes.append(f"part {spec.name!r}: no holdup data, steady-state gains only")
+            parts[spec.name] = part_model(pres, None, default={"tau": [], "theta": 0.0}, overrides=ov or None)
+        else:
+            parts[spec.name] = part_model(pres, hold, overrides=ov or None)
+            notes.extend(f"part {spec.name!r}: {n}" for n in _defaults_notes(hold))
+    fs = Flowsheet(
+        parts=parts,
+        connections=[[c.from_, c.to, c.gain] for c in study.connections],
+        mvs=[m.name for m in study.manipulated],
+        dvs=[d.name for d in study.disturbances],
+        outputs=[c.name for c in study.controlled],
+        ranges=ranges,
+    )
+    P, Pd = fs.plant(scaled=True)
+    return P, (Pd if study.disturbances else None), True, notes
+
+
+# --- identification (heuristic vs identified) --------------------------------------------------------
+def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) -> tuple[Any, list[str]]:
+    from crbridge.execution import open_session
+    from crbridge.identify import compare_dynamics, identify
+
+    if heuristic is None:
+        return None, ["no heuristic vs identified table: the plant has no heuristic dynamics"]
+    taus = [t for row in heuristic.elements for el in row for t in el.tau] or [1.0]
+    thetas = [el.theta for row in heuristic.elements for el in row] or [0.0]
+    horizon = study.heuristics.identify_horizon or 8.0 * max(taus) + 2.0 * max(thetas)
+    nominal = {i.name: i.nominal for i in study.inputs if i.nominal is not None}
+    log(f"identifying dynamics: stepping {len(heuristic.inputs)} inputs over {horizon:.3g} time units")
+    session = open_session(study.model, study.adapter, study.adapter_options)
+    try:
+        if nominal:
+            session.set_values(nominal)
+        ident = identify(session, list(heuristic.inputs), list(heuristic.outputs), steps=0.01,
+                         t_final=float(horizon), n_points=201)
+    finally:
+        session.close()
+    table = compare_dynamics(heuristic, ident)
+    notes = []
+    off = table[table["off"]]
+    if not off.empty:
+        pairs = ", ".join(f"{o}-{i}" for o, i in off.index)
+        notes.append(f"heuristic dynamics differ from the identified ones by more than a factor of 2 for {pairs}")
+    else:
+        notes.append("heuristic dynamics agree with the identified ones within a factor of 2 for every pair")
+    return table, notes
+
+
+# --- entry points ---------------------------------------------------------------------------------
+def run_study_file(
+    study: Any,
+    *,
+    out: str | Path | None = None,
+    executor: Any = None,
+    fresh: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> RunOutcome:
+    """Run a validated :class:`~crbridge.studyfile.StudyFile` and write its report.
+
+    Parameters
+    ----------
+    study
+        The study file contents.
+    out
+        Output directory (default: ``study.report.dir``).
+    executor
+        ``concurrent.futures.Executor`` for the perturbed runs (``None``: in this process).
+    fresh
+        Delete an existing study directory first instead of resuming it.
+    progress
+        Show a progress bar of the perturbed runs.
+    log
+        Where progress messages go.
+
+    Returns
+    -------
+    RunOutcome
+    """
+    out_dir = Path(out if out is not None else (study.report.dir or f"{study.name}-report"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    failed: list[str] = []
+    notes: list[str] = []
+    dyn_table = diag = gains_u = gains_du = None
+    provenance: dict[str, Any] = {}
+    study_dir = None
+    result = None
+    if study.kind == "plant":
+        P, Pd = _linear_plant(study)
+        dynamic = _has_dynamics(P)
+    elif study.kind == "flowsheet":
+        P, Pd = _flowsheet_plant(study)
+        dynamic = True
+        if not study.disturbances:
+            Pd = None
+    else:
+        from crbridge.perturb import run_study
+
+        ref = resolve_model_ref(study.model, log)
+        if ref != study.model:
+            study = study.model_copy(update={"model": ref})
+        study_dir = out_dir / "study"
+        if fresh and study_dir.exists():
+            shutil.rmtree(study_dir)
+        elif study_dir.exists():
+            log(f"resuming the study in {study_dir}")
+        result = run_study(study.engine_study(), executor=executor, study_dir=study_dir, progress=progress)
+        failed = [f"{f['input']}: {f['message']}" for f in result.failures]
+        P, Pd, dynamic, notes, heuristic = build_plant(study, result)
+        diag = result.diagnostics
+        gains_u = result.P
+        gains_du = result.Pd if study.disturbances else None
+        provenance = {k: v for k, v in result.provenance.items() if not isinstance(v, (dict, list))}
+        if study.heuristics.identify and dynamic:
+            dyn_table, n2 = _identified_table(study, heuristic, log)
+            notes.extend(n2)
+    analysis = analyse(
+        P, Pd, study.analysis, name=study.name, ranges=study.ranges(), dynamic=dynamic,
+        dynamics_table=dyn_table, diagnostics=diag, gains_unscaled=gains_u, gains_d_unscaled=gains_du,
+        notes=notes, provenance=provenance,
+    )
+    if failed:
+        analysis.verdicts.insert(0, "incomplete study: runs failed for " + "; ".join(failed))
+    paths = write_report(analysis, out_dir, study)
+    return RunOutcome(analysis, paths, failed, study_dir, result)
+
+
+def write_report(analysis: Analysis, out_dir: Path, study: Any) -> dict[str, Path]:
+    """Write the report with the study's report options (figures, HTML, dpi)."""
+    from crbridge.report import write_report as _write
+
+    return _write(analysis, out_dir, figures=study.report.figures, html=study.report.html, dpi=study.report.dpi)
+
+
+def _has_dynamics(P: Any) -> bool:
+    try:
+        return any(el.tau or el.theta or el.lead or el.second_order or el.num is not None
+                   for row in P.elements for el in row)
+    except AttributeError:
+        return True
+
+
+def analyse_model_file(path: str | Path) -> Analysis:
+    """The analysis of a linear-model file (``crbridge analyse``), see :func:`crbridge.studyfile.load_model_file`."""
+    from crbridge.lti import TransferMatrix
+    from crbridge.studyfile import AnalysisOptions, load_model_file
+
+    block = load_model_file(path)
+    unit = block["analysis"].get("time_unit", "min")
+    try:
+        P = TransferMatrix(block["P"], inputs=block["mvs"], outputs=block["outputs"], time_unit=unit)
+        Pd = (TransferMatrix(block["Pd"], inputs=block["dvs"], outputs=block["outputs"], time_unit=unit)
+              if block.get("Pd") is not None and block["dvs"] else None)
+    except ValidationError as exc:
+        msg = f"invalid model file {str(path)!r}: {exc}"
+        raise StudyFileError(msg, file=Path(path), key="P", line=None) from None
+    ranges = block["ranges"]
+    P = P.scaled({m: ranges[m] for m in block["mvs"]})
+    if Pd is not None:
+        Pd = Pd.scaled({d: ranges[d] for d in block["dvs"]})
+    options = AnalysisOptions.model_validate(block["analysis"])
+    name = block.get("name") or Path(path).stem
+    return analyse(P, Pd, options, name=name, ranges=ranges, dynamic=_has_dynamics(P))
+
+
+def demo(
+    out: str | Path,
+    *,
+    use_python: bool = False,
+    progress: bool = True,
+    log: Callable[[str], None] = print,
+) -> tuple[RunOutcome, str]:
+    """``crbridge demo``: the PG CSTR study on the bundled FMU (or the Python model), report in ``out``.
+
+    The FMU is built with gcc when it is not cached. If that fails (no gcc, no fmpy headers), the
+    demo says so and falls back to the Python model of the same equations.
+
+    Returns
+    -------
+    tuple
+        The :class:`RunOutcome` and a note saying which model ran.
+    """
+    import tomllib
+
+    from crbridge.errors import FMUError
+    from crbridge.studyfile import parse_study
+
+    data = tomllib.loads(DEMO_STUDY)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    note = "PG CSTR FMU (FMI 2.0, Model Exchange), built from the project's C sources"
+    if not use_python:
+        try:
+            resolve_model_ref(data["model"], log)
+        except FMUError as exc:
+            log(f"cannot build the PG CSTR FMU ({exc}); running the Python PG CSTR model instead")
+            use_python = True
+            note = f"Python PG CSTR model (FMU build failed: {exc})"
+    if use_python:
+        data.update(name="PG CSTR (Python model)", model="pg_cstr", adapter="python")
+        data.pop("adapter_options", None)
+        if not note.startswith("Python"):
+            note = "Python PG CSTR model (crbridge_python.models.pg_cstr), same equations as the FMU"
+    (out / "study.toml").write_text(_demo_text(data, use_python), encoding="utf-8")
+    study = parse_study(data, file=out / "study.toml", text=DEMO_STUDY)
+    log(f"crbridge demo: {note}")
+    outcome = run_study_file(study, out=out, progress=progress, log=log)
+    return outcome, note
+
+
+def _demo_text(data: dict[str, Any], use_python: bool) -> str:
+    if not use_python:
+        return DEMO_STUDY
+    text = DEMO_STUDY.replace('model = "bundled-fmu:pg_cstr"          # the project\'s own FMU, built with gcc on '
+                              'first use\nadapter = "fmu"', 'model = "pg_cstr"                      # the Python '
+                              'model of the same equations\nadapter = "python"')
+    text = text.replace('name = "PG CSTR (FMU)"', 'name = "PG CSTR (Python model)"')
+    start = text.index("[adapter_options]")
+    end = text.index("[[manipulated]]")
+    return text[:start] + text[end:]

@@ -1,0 +1,83 @@
+"""Tables of a C&R report: CSV files and plain-text renderings (METHODS.md sections 7, 8).
+
+:func:`write_tables` writes every table of an :class:`~crbridge.report.analysis.Analysis` as CSV
+into the output directory; :func:`text_table` renders a DataFrame for the terminal.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+if TYPE_CHECKING:  # pragma: no cover
+    from crbridge.report.analysis import Analysis
+
+__all__ = ["TABLE_FILES", "text_table", "write_tables"]
+
+#: Analysis attribute -> CSV file name.
+TABLE_FILES: dict[str, str] = {
+    "gains": "gains.csv",
+    "gains_d": "gains_disturbances.csv",
+    "gains_unscaled": "gains_unscaled.csv",
+    "gains_d_unscaled": "gains_disturbances_unscaled.csv",
+    "rga": "rga.csv",
+    "pairings": "pairing.csv",
+    "tuning": "imc_pi_tuning.csv",
+    "dc_steady": "dc_steady_state.csv",
+    "saturation_table": "dc_saturation.csv",
+    "uncontrolled": "uncontrolled_offset.csv",
+    "dynamics": "dynamics_heuristic_vs_identified.csv",
+    "diagnostics": "perturbation_diagnostics.csv",
+}
+
+
+def write_tables(analysis: Analysis, out_dir: str | Path) -> dict[str, Path]:
+    """Write the analysis tables as CSV files.
+
+    Parameters
+    ----------
+    analysis
+        The computed analysis.
+    out_dir
+        Output directory (created).
+
+    Returns
+    -------
+    dict
+        Table name -> path, only for the tables the analysis has.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    for attr, fname in TABLE_FILES.items():
+        df = getattr(analysis, attr, None)
+        if df is None:
+            continue
+        path = out / fname
+        df.to_csv(path, float_format="%.6g")
+        paths[attr] = path
+    return paths
+
+
+def _fmt(x: object, digits: int = 4) -> str:
+    if isinstance(x, (float, np.floating)):
+        if not np.isfinite(x):
+            return str(x)
+        return f"{x:.{digits}g}"
+    return str(x)
+
+
+def text_table(df: pd.DataFrame, digits: int = 4, index: bool = True) -> str:
+    """Render a DataFrame as an aligned plain-text table (numbers to ``digits`` significant figures)."""
+    cols = [str(c) for c in df.columns]
+    rows = [[_fmt(v, digits) for v in row] for row in df.itertuples(index=False, name=None)]
+    if index:
+        cols = [str(df.index.name or ""), *cols]
+        rows = [[str(i), *r] for i, r in zip(df.index, rows, strict=True)]
+    widths = [max([len(c), *(len(r[k]) for r in rows)]) for k, c in enumerate(cols)]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(cols, widths, strict=True))]
+    lines += ["  ".join(v.rjust(w) for v, w in zip(r, widths, strict=True)) for r in rows]
+    return "\n".join(line.rstrip() for line in lines)
