@@ -1,0 +1,130 @@
+"""Executors (crbridge.execution): process pools and a real Dask LocalCluster give serial results."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import perturb_models as pm
+import pytest
+
+from crbridge import execution
+from crbridge.errors import AdapterNotFoundError, CapabilityError, PluginError
+from crbridge.perturb import run_study
+
+TESTS = str(Path(__file__).resolve().parent)
+
+
+def _pg(method: str = "fd") -> dict[str, Any]:
+    return {
+        "model": "pg_cstr",
+        "adapter": "python",
+        "manipulated": ["qw"],
+        "disturbances": [{"name": "F_PO", "allowed_change": 9.356}, {"name": "T0", "allowed_change": 5.0}],
+        "controlled": ["T_out", "C_out"],
+        "gains": {"method": method},
+    }
+
+
+def _same(a: Any, b: Any) -> None:
+    np.testing.assert_array_equal(a.gains().to_numpy(), b.gains().to_numpy())
+    assert [c.attempts for c in a.columns] == [c.attempts for c in b.columns]
+
+
+def test_process_pool_gives_identical_results() -> None:
+    serial_toy = run_study(pm.study("fragile"))
+    serial_pg = run_study(_pg())
+    with ProcessPoolExecutor(2) as pool:
+        par_toy = run_study(pm.study("fragile"), executor=pool)
+        par_pg = run_study(_pg(), executor=pool)
+    _same(serial_toy, par_toy)  # with a failing column and a retried one
+    _same(serial_pg, par_pg)
+    assert par_pg.provenance["executor"] == "ProcessPoolExecutor"
+    assert par_toy.failures[0]["values"] == serial_toy.failures[0]["values"]
+
+
+def test_thread_pool_with_step_control() -> None:
+    st = pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3})
+    serial = run_study(st)
+    with ThreadPoolExecutor(1) as pool:  # one worker thread: one session per (thread-shared) cache key
+        par = run_study(st, executor=pool)
+    _same(serial, par)
+    execution.clear_worker_cache()
+
+
+@pytest.mark.slow
+def test_dask_local_cluster_gives_identical_results(monkeypatch: pytest.MonkeyPatch) -> None:
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([TESTS, os.environ.get("PYTHONPATH", "")]))
+    serial_pg = run_study(_pg())
+    serial_toy = run_study(pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3}))
+    with (
+        distributed.LocalCluster(
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+        ) as cluster,
+        distributed.Client(cluster) as client,
+    ):
+        ex = client.get_executor()
+        par_pg = run_study(_pg(), executor=ex)
+        par_toy = run_study(pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3}), executor=ex)
+        pids = set(client.run(os.getpid).values())
+    assert len(pids) == 2
+    assert os.getpid() not in pids
+    _same(serial_pg, par_pg)
+    _same(serial_toy, par_toy)
+
+
+def test_worker_cache_reuses_sessions() -> None:
+    execution.clear_worker_cache()
+    s = pm.ToyAdapter().open("linear")
+    s.solve()
+    spec = s.reopen_spec()
+    key = execution.spec_key(spec)
+    snap = s.snapshot()
+    names = ("u1", "u2", "d1")
+    nominal = np.array([1.0, 2.0, 0.5])
+    outs = []
+    for value in (1.01, 0.99, 1.02):
+        task = execution.RunTask(spec, key, snap, names, nominal, "u1", value, ("y1", "y2"))
+        outs.append(execution.execute_run(task))
+    assert len(execution._WORKER_SESSIONS) == 1
+    worker = execution._WORKER_SESSIONS[key]
+    assert worker.solves == 3  # one session, reused; every run restored the snapshot first
+    assert all(o.converged for o in outs)
+    w = np.array([1.02, 2.0, 0.5])
+    expected = pm.C_LIN @ (-np.linalg.solve(pm.A_LIN, pm.B_LIN @ w)) + pm.D_LIN @ w
+    np.testing.assert_allclose(outs[2].y, expected)
+    execution.clear_worker_cache()
+    assert worker.closed
+    assert not execution._WORKER_SESSIONS
+
+
+def test_executor_needs_reopen_capability() -> None:
+    class NoReopen(pm.ToyAdapter):
+        from crbridge.adapter import Capabilities
+
+        capabilities = Capabilities(snapshot=True)
+
+    with ThreadPoolExecutor(1) as pool, pytest.raises(CapabilityError, match="reopen"):
+        run_study(pm.study("linear"), session=NoReopen().open("linear"), executor=pool)
+
+
+def test_resolve_adapter_errors() -> None:
+    with pytest.raises(AdapterNotFoundError, match="cannot import"):
+        execution.resolve_adapter("no_such_module:Thing")
+    with pytest.raises(PluginError, match="not a crbridge"):
+        execution.resolve_adapter("perturb_models:study")
+    assert execution.resolve_adapter("perturb_models:ToyAdapter").name == "toy"
+
+
+def test_run_outcome_round_trip() -> None:
+    out = execution.RunOutcome("u1", 1.0 + 1e-15, np.array([1.0 / 3.0, -2.0]), True, 5, "", 0.1, "part")
+    back = execution.RunOutcome.from_dict(out.to_dict())
+    assert back.value == out.value
+    np.testing.assert_array_equal(back.y, out.y)
+    assert back.context == "part"
+    failed = execution.RunOutcome("u1", 2.0, None, False, 1, "no convergence")
+    assert execution.RunOutcome.from_dict(failed.to_dict()).y is None
