@@ -217,6 +217,10 @@ class HeuristicOptions(_Strict):
     output_holdups
         For a model with several vessel holdups and no parts: output -> the holdups it lags
         through, in series (e.g. ``T2_out = ["reactor1", "reactor2"]``).
+    roles
+        Variable roles for the default rule tables of :mod:`crbridge.parts`, e.g.
+        ``{outputs = {xD_out = "distillate"}, inputs = {L = "reflux"}}`` (guessed from the names
+        when not given).
     """
 
     enabled: bool = True
@@ -225,6 +229,7 @@ class HeuristicOptions(_Strict):
     identify_horizon: float | None = Field(default=None, gt=0)
     overrides: list[DynamicsOverride] = Field(default_factory=list)
     output_holdups: dict[str, list[str]] = Field(default_factory=dict)
+    roles: dict[str, dict[str, str]] = Field(default_factory=dict)
 
 
 class ConnectionSpec(_Strict):

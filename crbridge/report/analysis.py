@@ -325,7 +325,7 @@ def analyse(
         )
         raise NonSquareError(msg, shape=(len(ctrl), len(mvs)))
     time_unit = getattr(P, "time_unit", None) or getattr(options, "time_unit", "min")
-    Pc = P.select(outputs=ctrl) if hasattr(P, "select") else _RowSelect(P, ctrl)
+    Pc = _rows(P, ctrl)
     uncontrolled_names = [o for o in outputs if o not in ctrl]
     K = np.asarray(P.gain_matrix(), dtype=float)
     Kc = K[[outputs.index(c) for c in ctrl]]
@@ -443,7 +443,22 @@ def analyse(
     )
 
 
-class _RowSelect:
+def _rows(model: Any, rows: Sequence[str]) -> Any:
+    """The rows ``rows`` of a frequency model (itself when nothing is dropped)."""
+    if list(rows) == list(model.outputs):
+        return model
+    if hasattr(model, "select"):
+        return model.select(outputs=list(rows))
+    return _RowSelect(model, rows)
+
+
+def _row_select_base() -> type:
+    from crbridge.lti import FrequencyModel
+
+    return FrequencyModel
+
+
+class _RowSelect(_row_select_base()):  # type: ignore[misc]
     """Row selection of a FrequencyModel that has no ``select`` (e.g. an assembled flowsheet)."""
 
     def __init__(self, base: Any, rows: Sequence[str]) -> None:
@@ -455,12 +470,6 @@ class _RowSelect:
 
     def evaluate(self, s: Any) -> np.ndarray:
         return self.base.evaluate(s)[:, self.idx, :]
-
-    def freqresp(self, w: Any) -> np.ndarray:
-        return self.base.freqresp(w)[:, self.idx, :]
-
-    def gain_matrix(self) -> np.ndarray:
-        return np.asarray(self.base.gain_matrix())[self.idx]
 
 
 def _direction_labels(phi: np.ndarray | None, D: np.ndarray, dvs: list[str]) -> list[str]:

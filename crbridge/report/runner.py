@@ -211,7 +211,8 @@ def build_plant(study: Any, result: Any) -> tuple[Any, Any, bool, list[str], Any
     overrides = _filter_overrides(_overrides(study), cvs, mvs + dvs)
     if len(holdups) == 1:
         (hname, holdup), = holdups.items()
-        model = part_model(gains, holdup, overrides=overrides or None, time_unit=unit)
+        model = part_model(gains, holdup, overrides=overrides or None, time_unit=unit,
+                           roles=study.heuristics.roles or None)
         notes.append(f"dynamics from the holdup {hname!r} ({type(holdup).__name__}) by the METHODS.md "
                      "section 5 heuristics")
         notes.extend(_defaults_notes(holdup))
@@ -298,7 +299,7 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
             notes.append(f"part {spec.name!r}: no holdup data, steady-state gains only")
             parts[spec.name] = part_model(pres, None, default={"tau": [], "theta": 0.0}, overrides=ov or None)
         else:
-            parts[spec.name] = part_model(pres, hold, overrides=ov or None)
+            parts[spec.name] = part_model(pres, hold, overrides=ov or None, roles=study.heuristics.roles or None)
             notes.extend(f"part {spec.name!r}: {n}" for n in _defaults_notes(hold))
     fs = Flowsheet(
         parts=parts,

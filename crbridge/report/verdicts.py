@@ -29,7 +29,7 @@ def fmt_num(x: float, digits: int = 2) -> str:
         return str(x)
     if x == 0:
         return "0"
-    return f"{x:.{digits}g}" if 1e-3 <= abs(x) < 1e4 else f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}"
 
 
 @dataclass(frozen=True)
