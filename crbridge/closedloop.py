@@ -59,6 +59,7 @@ __all__ = [
     "closed_loop_metrics",
     "default_step",
     "run_closed_loop",
+    "session_capabilities",
     "simulate_linear",
     "simulate_session",
     "step_response",
@@ -559,6 +560,15 @@ class _LinearRunner:
         self.sim.update(self.buf)
 
 
+def session_capabilities(session: Any) -> Any:
+    """What a session can really do: its own ``capabilities`` when it reports them (an FMU session
+    opened for Co-Simulation has no Jacobian), else its adapter's declared capabilities."""
+    caps = getattr(session, "capabilities", None)
+    if caps is None or callable(caps):
+        caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+    return caps
+
+
 class SessionPlant:
     """Drive a live model (:class:`~crbridge.adapter.Session` with the ``dynamic`` capability).
 
@@ -578,7 +588,7 @@ class SessionPlant:
 
     def __init__(self, session: Session, outputs: Sequence[str], mvs: Sequence[str],
                  dvs: Sequence[str]) -> None:
-        caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+        caps = session_capabilities(session)
         if caps is not None and not getattr(caps, "dynamic", False):
             name = getattr(session.adapter, "name", type(session).__name__)
             msg = (f"adapter {name!r} does not declare the 'dynamic' capability; a closed-loop run on the "
@@ -980,7 +990,7 @@ def simulate_session(session: Session, controller: DecentralizedPI, scenario: Sc
         loops.append(PILoop(lp.cv, lp.mv, lp.Kc, lp.tau_i, min(lo, 0.0), max(hi, 0.0)))
         abs_limits[lp.mv] = (u0 + loops[-1].lower, u0 + loops[-1].upper)
     ctrl = DecentralizedPI(tuple(loops), controller.anti_windup, controller.tracking_time)
-    caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+    caps = session_capabilities(session)
     snap = session.snapshot() if caps is not None and caps.snapshot else None
     try:
         plant.start(interval)

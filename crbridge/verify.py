@@ -31,6 +31,7 @@ from crbridge.closedloop import (
     _elements_of,
     _gains,
     default_step,
+    session_capabilities,
     simulate_linear,
     simulate_session,
 )
@@ -100,13 +101,15 @@ def _pairs(pairing: Any, P: Any) -> list[tuple[str, str]]:
 
 def _pairing_from_analysis(P: Any) -> list[tuple[str, str]]:
     """The pairing recommended by the analyser (:func:`crbridge.recommend_pairing`, METHODS.md section 7)."""
-    from crbridge import recommend_pairing
+    from crbridge.analysis.pairing import recommend_pairing
 
-    rec = recommend_pairing(P)
-    pairs = getattr(rec, "pairs", rec)
-    if isinstance(pairs, pd.DataFrame):
-        pairs = list(zip(pairs.iloc[:, 0], pairs.iloc[:, 1], strict=True))
-    return _pairs(pairs, P)
+    table = recommend_pairing(P)
+    ok = table[table["feasible"]]
+    if ok.empty:
+        reasons = "; ".join(f"{r.pairing}: {r.reason}" for r in table.itertuples())
+        msg = f"no feasible pairing for this plant ({reasons}); give a pairing explicitly"
+        raise AnalysisError(msg)
+    return _pairs(list(ok.iloc[0]["pairs"]), P)
 
 
 def _gain_frame(model: Any) -> pd.DataFrame:
@@ -306,31 +309,37 @@ def fopdt_of(element: Any, where: str = "element") -> tuple[float, float, float]
     return kp, float(tau), float(theta)
 
 
-def _imc_loop(element: Any, *, lam: float | None, lam_factor: float, where: str) -> tuple[float, float]:
-    """IMC-PI settings ``(Kc, tau_i)`` of one element (METHODS.md section 8)."""
-    kp, tau, theta = fopdt_of(element, where)
-    if lam is None:
-        lam = lam_factor * theta
-    if not (lam is not None and math.isfinite(lam) and lam > 0):
-        msg = (f"loop {where}: the IMC filter time constant lambda must be > 0 (got {lam!r}; the element has "
-               f"dead time {theta:g}, so lambda = {lam_factor:g} theta is zero): give lam explicitly")
-        raise ValidationError(msg, key="lam", value=lam, expected="> 0")
-    tau_i = tau + theta / 2.0
-    if tau_i <= 0:
-        msg = f"loop {where}: the element has no lag (tau = 0, theta = 0); IMC-PI gives no integral time"
-        raise AnalysisError(msg, element=where)
-    return tau_i / (kp * lam), tau_i
+def _imc_loop(element: Any, *, lam: float | None, tau_cl: float | None, where: str) -> tuple[float, float]:
+    """IMC-PI settings ``(Kc, tau_i)`` of one element by :func:`crbridge.imc_pi` (METHODS.md section 8).
+
+    Elements that :func:`crbridge.analysis.tuning.fopdt` does not reduce (rational elements from a
+    state-space model, leads) are first reduced by :func:`fopdt_of`.
+    """
+    from crbridge.analysis.tuning import imc_pi
+    from crbridge.lti import Element
+
+    el = element
+    if getattr(element, "is_rational", False) or getattr(element, "lead", ()):
+        kp, tau, theta = fopdt_of(element, where)
+        el = Element(k=kp, tau=(tau,) if tau > 0 else (), theta=theta)
+    try:
+        res = imc_pi(el, lam=lam, tau_cl=tau_cl)
+    except ValidationError as exc:
+        msg = f"loop {where}: {exc}"
+        raise ValidationError(msg, **exc.context) from None
+    return float(res.Kc), float(res.tau_i)
 
 
 def tune_decentralized(P: Any, pairing: Any = None, *, lam: float | Mapping[str, float] | None = None,
-                       lam_factor: float = 2.0,
+                       tau_cl: float | Mapping[str, float] | None = None,
                        limits: Mapping[str, tuple[float, float] | float] | None = None,
                        anti_windup: str = "conditional") -> DecentralizedPI:
     """IMC-PI controllers for a pairing (METHODS.md section 8).
 
-    Each loop is tuned on its diagonal element ``p(cv, mv)`` with :func:`crbridge.imc_pi`
+    Each loop is tuned on its paired element ``p(cv, mv)`` with :func:`crbridge.imc_pi`
     (``tau_i = tau + theta/2``, ``Kc = tau_i / (Kp lambda)``; a negative gain gives a direct-acting,
-    negative ``Kc``).
+    negative ``Kc``); rational elements (from a state-space model) are first reduced to FOPDT by
+    :func:`fopdt_of`.
 
     Parameters
     ----------
@@ -341,9 +350,10 @@ def tune_decentralized(P: Any, pairing: Any = None, *, lam: float | Mapping[str,
         pairing recommended by :func:`crbridge.recommend_pairing`.
     lam
         IMC filter time constant (plant time unit), one value or ``{cv: lam}``; default
-        ``lam_factor x theta`` of each loop's element (METHODS.md section 8: lambda = 2 theta).
-    lam_factor
-        Multiple of the dead time used when ``lam`` is not given.
+        ``max(2 theta, tau_cl)`` of each loop's element (METHODS.md section 8).
+    tau_cl
+        Desired closed-loop time constant (about a fifth of the desired settling time), one value
+        or ``{cv: tau_cl}``; needed for elements without dead time when ``lam`` is not given.
     limits
         Actuator limits ``{mv: (lower, upper)}`` (deviations) or ``{mv: allowed_change}``.
     anti_windup
@@ -358,7 +368,8 @@ def tune_decentralized(P: Any, pairing: Any = None, *, lam: float | Mapping[str,
     for cv, mv in pairs:
         el = P.element(cv, mv) if hasattr(P, "element") else P[cv, mv]
         lam_cv = lam.get(cv) if isinstance(lam, Mapping) else lam
-        Kc, tau_i = _imc_loop(el, lam=lam_cv, lam_factor=lam_factor, where=f"{cv}-{mv}")
+        tcl = tau_cl.get(cv) if isinstance(tau_cl, Mapping) else tau_cl
+        Kc, tau_i = _imc_loop(el, lam=lam_cv, tau_cl=tcl, where=f"{cv}-{mv}")
         lo, hi = -math.inf, math.inf
         if limits is not None and mv in limits:
             spec = limits[mv]
@@ -536,7 +547,7 @@ def linearize(session: Session, mvs: Sequence[str], cvs: Sequence[str], dvs: Seq
     """
     from crbridge.lti import TransferMatrix
 
-    caps = getattr(getattr(session, "adapter", None), "capabilities", None)
+    caps = session_capabilities(session)
     if caps is not None and not caps.jacobian:
         name = getattr(session.adapter, "name", type(session).__name__)
         msg = (f"adapter {name!r} does not declare the 'jacobian' capability; build P(s), Pd(s) another way "
