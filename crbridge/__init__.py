@@ -60,6 +60,18 @@ _PUBLIC: dict[str, str] = {
     # optimisation (issue 8)
     "Evaluator": "crbridge.evaluator",
     "sweep": "crbridge.evaluator",
+    # closed-loop verification (issue 10; METHODS.md sections 8, 10)
+    "closed_loop": "crbridge.verify",
+    "verify_pairing": "crbridge.verify",
+    "compare_closed_loop": "crbridge.verify",
+    "tune_decentralized": "crbridge.verify",
+    "worst_disturbance": "crbridge.verify",
+    "predict_saturation": "crbridge.verify",
+    "linearize": "crbridge.verify",
+    "DecentralizedPI": "crbridge.closedloop",
+    "PILoop": "crbridge.closedloop",
+    "Scenario": "crbridge.closedloop",
+    "ClosedLoopResult": "crbridge.closedloop",
 }
 
 __all__ = ["__version__", *sorted(_PUBLIC)]
