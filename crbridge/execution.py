@@ -5,7 +5,8 @@ nominal state (the adapter's snapshot, else re-solve from the nominal inputs), s
 read the outputs (METHODS.md section 4). :func:`perform_run` does it on a live session;
 :func:`execute_run` does it in a worker, which opens its own session from the adapter's picklable
 :class:`~crbridge.adapter.ReopenSpec` and keeps it in a per-process cache keyed by the spec, so
-repeated tasks reuse it (:func:`clear_worker_cache` closes them).
+repeated tasks reuse it (:func:`clear_worker_cache` closes them); a session is never shared
+between threads.
 
 Executors: ``None`` runs in-process on the caller's session; ``concurrent.futures.ProcessPoolExecutor``
 and Dask (``distributed.Client(...).get_executor()``) are both plain ``Executor`` objects. Because
@@ -19,6 +20,7 @@ import contextlib
 import hashlib
 import importlib
 import pickle
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
@@ -259,13 +261,17 @@ def open_from_spec(spec: ReopenSpec) -> Session:
     return session
 
 
-_WORKER_SESSIONS: dict[str, Session] = {}
+#: Sessions opened for worker tasks, keyed by (spec key, thread id): a session is never shared
+#: between threads (thread pools, Dask workers with several threads).
+_WORKER_SESSIONS: dict[tuple[str, int], Session] = {}
+_CACHE_LOCK = threading.Lock()
 
 
 def clear_worker_cache() -> None:
     """Close and forget the sessions this process opened for worker tasks."""
     while _WORKER_SESSIONS:
-        _, session = _WORKER_SESSIONS.popitem()
+        with _CACHE_LOCK:
+            _, session = _WORKER_SESSIONS.popitem()
         with contextlib.suppress(Exception):  # a broken session must not stop closing the others
             session.close()
 
@@ -288,10 +294,12 @@ class RunTask:
 
 def execute_run(task: RunTask) -> RunOutcome:
     """Worker entry point: open (or reuse) the session for ``task.spec`` and perform the run."""
-    session = _WORKER_SESSIONS.get(task.key)
+    cache_key = (task.key, threading.get_ident())
+    session = _WORKER_SESSIONS.get(cache_key)
     if session is None:
         session = open_from_spec(task.spec)
-        _WORKER_SESSIONS[task.key] = session
+        with _CACHE_LOCK:
+            _WORKER_SESSIONS[cache_key] = session
     try:
         return perform_run(
             session,
@@ -305,7 +313,8 @@ def execute_run(task: RunTask) -> RunOutcome:
             task.context,
         )
     except SimulatorCrashedError:
-        _WORKER_SESSIONS.pop(task.key, None)
+        with _CACHE_LOCK:
+            _WORKER_SESSIONS.pop(cache_key, None)
         raise
 
 

@@ -49,8 +49,9 @@ def test_process_pool_gives_identical_results() -> None:
 def test_thread_pool_with_step_control() -> None:
     st = pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3})
     serial = run_study(st)
-    with ThreadPoolExecutor(1) as pool:  # one worker thread: one session per (thread-shared) cache key
+    with ThreadPoolExecutor(3) as pool:  # each thread opens its own session
         par = run_study(st, executor=pool)
+    assert 1 <= len(execution._WORKER_SESSIONS) <= 3
     _same(serial, par)
     execution.clear_worker_cache()
 
@@ -91,7 +92,7 @@ def test_worker_cache_reuses_sessions() -> None:
         task = execution.RunTask(spec, key, snap, names, nominal, "u1", value, ("y1", "y2"))
         outs.append(execution.execute_run(task))
     assert len(execution._WORKER_SESSIONS) == 1
-    worker = execution._WORKER_SESSIONS[key]
+    worker = next(iter(execution._WORKER_SESSIONS.values()))
     assert worker.solves == 3  # one session, reused; every run restored the snapshot first
     assert all(o.converged for o in outs)
     w = np.array([1.02, 2.0, 0.5])

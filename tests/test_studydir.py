@@ -1,0 +1,158 @@
+"""Study directories (crbridge.studydir): durable run log, atomic result, resume after SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import perturb_models as pm
+import pytest
+
+from crbridge.errors import StudyStateError
+from crbridge.perturb import run_study
+from crbridge.studydir import LOG, RESULT
+
+TESTS = str(Path(__file__).resolve().parent)
+
+# asymmetry of y = a u + b u^2 is 2 b rel / g: u1 (b = 0.5, g = 3) shrinks 0.1 -> 0.0008 (4 pairs),
+# u2 (b = 0.1, g = 3.4) 0.1 -> 0.004 (3 pairs), d1 is linear (1 pair): 16 runs in all
+N_RUNS = 16
+STUDY: dict[str, Any] = pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3})
+
+RUNNER = f"""
+import sys
+sys.path.insert(0, {TESTS!r})
+import perturb_models as pm
+from crbridge.perturb import run_study
+from test_studydir import STUDY
+run_study(STUDY, study_dir=sys.argv[1])
+"""
+
+
+def _log_keys(directory: Path) -> list[str]:
+    path = directory / LOG
+    if not path.exists():
+        return []
+    return [json.loads(line)["key"] for line in path.read_text(encoding="utf-8").splitlines() if line.strip()]
+
+
+def _count(path: Path) -> int:
+    return len(path.read_text(encoding="utf-8").splitlines()) if path.exists() else 0
+
+
+def test_runs_are_logged_and_result_written(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    d = tmp_path / "study"
+    r = run_study(STUDY, study_dir=d)
+    keys = _log_keys(d)
+    assert len(keys) == r.provenance["runs"] == N_RUNS
+    assert len(set(keys)) == len(keys)
+    assert (d / RESULT).exists()
+    assert (d / "study.json").exists()
+    assert not [p for p in d.iterdir() if p.name.endswith(".tmp")]
+    # a finished study is read back: only the nominal solve happens
+    counter = tmp_path / "count"
+    monkeypatch.setenv("TOY_COUNT_FILE", str(counter))
+    again = run_study(STUDY, study_dir=d)
+    assert _count(counter) == 1
+    assert again.to_dict() == r.to_dict()
+
+
+def test_resume_after_sigkill(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    reference = run_study(STUDY, study_dir=tmp_path / "reference")
+    d = tmp_path / "killed"
+    script = tmp_path / "runner.py"
+    script.write_text(RUNNER, encoding="utf-8")
+    env = {**os.environ, "TOY_SLEEP": "0.15", "TOY_COUNT_FILE": str(tmp_path / "count1")}
+    proc = subprocess.Popen([sys.executable, str(script), str(d)], env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_log_keys(d)) < 5:
+            assert proc.poll() is None, "the study finished before it could be killed"
+            assert time.monotonic() < deadline, "the subprocess wrote no runs"
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    done = _log_keys(d)
+    assert 5 <= len(done) < N_RUNS
+    assert not (d / RESULT).exists()
+    # resume: no finished run recomputed, none lost, nothing repeated in the log
+    counter = tmp_path / "count2"
+    monkeypatch.setenv("TOY_COUNT_FILE", str(counter))
+    resumed = run_study(STUDY, study_dir=d)
+    assert resumed.provenance["runs_reused"] == len(done)
+    assert resumed.provenance["runs_computed"] == N_RUNS - len(done)
+    assert _count(counter) == 1 + N_RUNS - len(done)  # nominal solve + the missing runs only
+    keys = _log_keys(d)
+    assert len(keys) == N_RUNS
+    assert len(set(keys)) == N_RUNS
+    assert keys[: len(done)] == done
+    np.testing.assert_array_equal(resumed.gains().to_numpy(), reference.gains().to_numpy())
+    assert [c.attempts for c in resumed.columns] == [c.attempts for c in reference.columns]
+
+
+def test_torn_last_line_is_dropped_and_recomputed(tmp_path: Path) -> None:
+    d = tmp_path / "torn"
+    full = run_study(STUDY, study_dir=d)
+    lines = (d / LOG).read_text(encoding="utf-8").splitlines(keepends=True)
+    (d / RESULT).unlink()
+    (d / LOG).write_text("".join(lines[:6]) + lines[6][:25], encoding="utf-8")  # killed mid-write
+    r = run_study(STUDY, study_dir=d)
+    assert r.provenance["runs_reused"] == 6
+    assert r.provenance["runs_computed"] == N_RUNS - 6
+    assert len(_log_keys(d)) == N_RUNS
+    np.testing.assert_array_equal(r.gains().to_numpy(), full.gains().to_numpy())
+
+
+def test_corrupt_log_line_is_an_error(tmp_path: Path) -> None:
+    d = tmp_path / "corrupt"
+    run_study(STUDY, study_dir=d)
+    (d / RESULT).unlink()
+    lines = (d / LOG).read_text(encoding="utf-8").splitlines(keepends=True)
+    lines[2] = "{garbage\n"
+    (d / LOG).write_text("".join(lines), encoding="utf-8")
+    with pytest.raises(StudyStateError, match="line 3"):
+        run_study(STUDY, study_dir=d)
+
+
+def test_mismatched_study_is_refused(tmp_path: Path) -> None:
+    d = tmp_path / "dir"
+    run_study(STUDY, study_dir=d)
+    other = {**STUDY, "steps": {"initial": 0.05}}
+    with pytest.raises(StudyStateError, match="study definition"):
+        run_study(other, study_dir=d)
+    # same study, but the model's nominal point moved (nominal read from the model)
+    s = pm.ToyAdapter().open("quadratic")
+    s.set_values({"u1": 1.5})
+    with pytest.raises(StudyStateError, match="nominal point"):
+        run_study(STUDY, session=s, study_dir=d)
+
+
+def test_not_a_study_dir(tmp_path: Path) -> None:
+    (tmp_path / "x.txt").write_text("hello", encoding="utf-8")
+    with pytest.raises(StudyStateError, match="not a study directory"):
+        run_study(STUDY, study_dir=tmp_path)
+    f = tmp_path / "file"
+    f.write_text("", encoding="utf-8")
+    with pytest.raises(StudyStateError, match="not a directory"):
+        run_study(STUDY, study_dir=f)
+
+
+def test_parallel_runs_logged(tmp_path: Path) -> None:
+    from concurrent.futures import ProcessPoolExecutor
+
+    d = tmp_path / "par"
+    with ProcessPoolExecutor(2) as pool:
+        r = run_study(pm.study("fragile"), executor=pool, study_dir=d)
+    keys = _log_keys(d)
+    assert len(keys) == len(set(keys)) == r.provenance["runs"]
+    again = run_study(pm.study("fragile"), study_dir=d)
+    assert again.failures == r.failures
