@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import re
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -306,3 +307,19 @@ def test_ambiguous_bare_output() -> None:
     # a bare external input feeds every unconnected input of that name
     P, _ = Flowsheet(parts, mvs=["u"], outputs=["A.y", "B.y"]).plant()
     np.testing.assert_allclose(P.gain_matrix(), [[1.0], [2.0]])
+
+
+# --- docs -----------------------------------------------------------------------------------------
+def test_docs_dynamics_examples(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Every ```python block of docs/dynamics.md runs, in order, in one namespace, from the repo root."""
+    root = Path(__file__).resolve().parent.parent
+    text = (root / "docs" / "dynamics.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.DOTALL)
+    assert len(blocks) >= 7
+    monkeypatch.chdir(root)
+    namespace: dict[str, Any] = {}
+    for i, block in enumerate(blocks):
+        exec(compile(block, f"docs/dynamics.md[block {i}]", "exec"), namespace)
+    out = capsys.readouterr().out
+    assert "singular at omega = 0 rad/min" in out
+    assert "xDH-LH, xBL-QRH, xDL-LL" in out
