@@ -1,0 +1,70 @@
+"""The code in docs/analysis.md runs, in order, and gives the numbers the page claims."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "analysis.md"
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", PAGE.read_text(encoding="utf-8"), flags=re.S)
+
+
+@pytest.fixture(scope="module")
+def namespace(cases: dict) -> dict:
+    ns: dict = {"__name__": "docs_analysis"}
+    for i, code in enumerate(_blocks()):
+        exec(compile(code, f"{PAGE.name}[block {i}]", "exec"), ns)
+    return ns
+
+
+def test_page_has_examples() -> None:
+    assert len(_blocks()) >= 6
+
+
+def test_examples_reproduce_the_reference_cases(namespace: dict, cases: dict) -> None:
+    shell = cases["shell_process"]["expected"]
+    assert namespace["lam"].loc["y1", "u1"] == pytest.approx(shell["rga_ss_11"], abs=0.05)
+    np.testing.assert_allclose(namespace["dc"].dc, list(shell["dc_ss"].values()), atol=1e-4)
+    for loop, ex in shell["imc_pi_lambda_2theta"].items():
+        assert namespace["tuning"].loc[loop, "Kc"] == pytest.approx(ex["Kc"], abs=0.005)
+    mystery = cases["mystery_process"]["expected"]
+    assert namespace["ranked"].loc[1, "pairing"] == mystery["drga_statement"].split("use pairing ")[1]
+    assert "negative relative gain" in namespace["lv_ranked"].loc[2, "reason"]
+    hen = cases["hen_no_bypass"]["expected"]
+    np.testing.assert_allclose(namespace["offset"]["T3"], hen["dT3"], rtol=hen["tolerance_rel"])
+    assert namespace["one"].action == "direct"
+
+
+ANALYSIS_NAMES = [
+    "TransferMatrix",
+    "rga",
+    "drga",
+    "rga_number",
+    "condition_number",
+    "disturbance_cost",
+    "dc_map",
+    "uncontrolled_offset",
+    "niederlinski",
+    "recommend_pairing",
+    "imc_pi",
+    "simc_pi",
+]
+
+
+@pytest.mark.parametrize("name", ANALYSIS_NAMES)
+def test_api_and_methods_pages_cover_the_analyser(name: str) -> None:
+    docs = PAGE.parent
+    api = (docs / "api.md").read_text(encoding="utf-8")
+    methods = (docs / "methods.md").read_text(encoding="utf-8")
+    assert f"### `{name}(" in api
+    assert f"`{name}" in methods
+    # each row of the methods table names a METHODS.md section
+    rows = [line for line in methods.splitlines() if line.startswith(f"| `{name}")]
+    assert rows
+    assert all("§" in r for r in rows)
