@@ -518,3 +518,8 @@ def test_closed_session_refuses_calls(adapter: FMUAdapter, pg_cstr_fmu2: Path, e
     s.close()  # idempotent
     with pytest.raises(FMUError, match="closed"):
         s.get_values(["T_out"])
+
+
+def test_holdups_string_other_than_bundled_is_refused(pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    with pytest.raises(ValidationError, match="only 'bundled'"):
+        FMUAdapter().open(pg_cstr_fmu2, extract_dir=extract_dir, holdups="auto")

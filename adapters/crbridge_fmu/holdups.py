@@ -10,12 +10,15 @@ The ``holdups`` option maps part names to the fields of a :mod:`crbridge.holdups
             "diameter_m": 1.0,                           # a literal number
             "feed_tray": "NF",                           # the value of a variable
             "condenser_holdup_m3": {"var": "M_D", "factor": 0.025},   # value times a factor (kmol -> m3)
+            "condenser_flow_m3_per_min": {"sum": ["L", "D"], "factor": 0.025},  # (L + D) / rho
         },
         "reactor": {"kind": "vessel", "volume_m3": "V", "flow_m3_per_min": "q_out"},
     }
 
 A field spec is a number, a variable name, a pattern ``"name[*]"``, a list of names and numbers
-(giving a list), or ``{"var": <name or pattern>, "factor": <number>}``. Integer fields
+(giving a list), ``{"var": <name or pattern>, "factor": <number>}`` (value times factor) or
+``{"sum": [<names or numbers>], "factor": <number>}`` (sum times factor, e.g. the condenser
+throughput ``(L + D) / rho``). Integer fields
 (``n_trays``, ``feed_tray``) are rounded. Values are read at the current (steady) state.
 """
 
@@ -32,7 +35,66 @@ from crbridge.holdups import Holdup, holdup_from_dict
 
 from .model import FMUModel
 
-__all__ = ["expand_pattern", "read_holdups"]
+__all__ = ["BUNDLED", "expand_pattern", "read_holdups", "resolve_spec"]
+
+_Q0_M3_PER_H = 2.556  # organic feed of the PG reactors (docs/models.md section 1)
+_RHO = 40.0  # molar liquid density of the column, kmol/m3 (docs/models.md section 3)
+
+#: Holdup mappings of crbridge's own FMUs (``holdups="bundled"``), by model name, following
+#: docs/models.md: the same records the Python models report.
+BUNDLED: dict[str, dict[str, dict[str, Any]]] = {
+    "pg_cstr": {
+        "reactor": {
+            "kind": "vessel",
+            "volume_m3": "V",
+            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw"], "factor": 1 / 60},
+        }
+    },
+    "two_cstr": {
+        "reactor1": {
+            "kind": "vessel",
+            "volume_m3": "V1",
+            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw1"], "factor": 1 / 60},
+        },
+        "reactor2": {
+            "kind": "vessel",
+            "volume_m3": "V2",
+            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw1", "qw2"], "factor": 1 / 60},
+        },
+    },
+    "column": {
+        "column": {
+            "kind": "column",
+            "tray_holdup_m3": "Mvol[*]",
+            "tray_liquid_flow_m3_per_min": "Lvol[*]",
+            "diameter_m": "D_c",
+            "weir_length_m": "l_w",
+            "weir_height_m": "h_w",
+            "n_trays": "N",
+            "feed_tray": "NF",
+            "condenser_holdup_m3": {"var": "M_D", "factor": 1 / _RHO},
+            "reboiler_holdup_m3": {"var": "M_B", "factor": 1 / _RHO},
+            "condenser_flow_m3_per_min": {"sum": ["L", "D"], "factor": 1 / _RHO},
+            "reboiler_flow_m3_per_min": "Lvol[1]",
+        }
+    },
+}
+
+
+def resolve_spec(spec: Mapping[str, Any] | str, model: FMUModel) -> Mapping[str, Mapping[str, Any]]:
+    """The holdup mapping to use: ``spec`` itself, or :data:`BUNDLED` for ``"bundled"``."""
+    if isinstance(spec, str):
+        name = model.name
+        if spec != "bundled" or name not in BUNDLED:
+            msg = (
+                f"holdups={spec!r}: only 'bundled' is accepted as a string, for crbridge's own FMUs "
+                f"({', '.join(sorted(BUNDLED))}); FMU {model.folder.source.name} is model {name!r}. "
+                "Give a mapping {part: {kind: ..., field: variable}} instead"
+            )
+            raise ValidationError(msg, key="holdups", value=spec, expected=sorted(BUNDLED))
+        return BUNDLED[name]
+    return spec
+
 
 _INT_FIELDS = {"n_trays", "feed_tray", "n_tubes"}
 _INDEX = re.compile(r"^(.*)\[(\d+(?:,\d+)*)\]$")
@@ -106,10 +168,14 @@ def _value(
         vals = [float(v) for v in read(names)]
         return vals if is_list else vals[0]
     if isinstance(fspec, Mapping):
-        if "var" not in fspec or set(fspec) - {"var", "factor"}:
-            msg = f"{where}: a mapping needs 'var' and optionally 'factor', got {dict(fspec)!r}"
+        keys = set(fspec)
+        if len(keys & {"var", "sum"}) != 1 or keys - {"var", "sum", "factor"}:
+            msg = f"{where}: a mapping needs 'var' or 'sum' and optionally 'factor', got {dict(fspec)!r}"
             raise ValidationError(msg, key=where, value=dict(fspec))
         factor = float(fspec.get("factor", 1.0))
+        if "sum" in fspec:
+            terms = _value(list(fspec["sum"]), model, read, where)
+            return factor * float(np.sum(terms))
         base = _value(fspec["var"], model, read, where)
         if isinstance(base, list):
             return [factor * v for v in base]

@@ -31,7 +31,8 @@ class FMUOptions(BaseModel):
     start_values
         Values set before initialisation (fixed parameters, start values of states), by name.
     holdups
-        Holdup mapping ``{part: {"kind": "column"|"vessel"|"exchanger", field: spec, ...}}``.
+        Holdup mapping ``{part: {"kind": "column"|"vessel"|"exchanger", field: spec, ...}}``, or
+        ``"bundled"`` for crbridge's own FMUs (see :data:`crbridge_fmu.holdups.BUNDLED`).
     time_unit
         Time unit of the FMU (default: the unit of its independent variable, else ``"s"`` as in FMI).
     tol
@@ -77,7 +78,7 @@ class FMUOptions(BaseModel):
     interface: Literal["auto", "me", "cs"] = "auto"
     extract_dir: str | None = None
     start_values: dict[str, float] = Field(default_factory=dict)
-    holdups: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    holdups: dict[str, dict[str, Any]] | str = Field(default_factory=dict)
     time_unit: str | None = None
     tol: float = Field(default=1e-12, gt=0)
     max_iter: int = Field(default=2000, ge=1)
@@ -104,7 +105,8 @@ def parse_options(options: dict[str, Any]) -> FMUOptions:
         return FMUOptions(**options)
     except PydanticValidationError as exc:
         err = exc.errors()[0]
-        key = ".".join(str(p) for p in err.get("loc", ())) or "?"
+        loc = err.get("loc", ())
+        key = str(loc[0]) if loc else "?"
         known = ", ".join(FMUOptions.model_fields)
         msg = f"invalid FMU adapter option {key!r}: {err.get('msg')}; options are {known}"
         raise ValidationError(msg, key=key, value=err.get("input"), expected=err.get("msg")) from None

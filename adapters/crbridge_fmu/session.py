@@ -43,7 +43,7 @@ from crbridge.errors import (
 )
 
 from ._fmi import RawFMU, vr_array
-from .holdups import read_holdups
+from .holdups import read_holdups, resolve_spec
 from .model import Element, FMUModel
 from .options import FMUOptions
 
@@ -212,6 +212,8 @@ class FMUSession(Session):
         self.capabilities = Capabilities(
             holdups=bool(options.holdups), snapshot=True, jacobian=jac_ok, dynamic=True, reopen=True
         )
+        if isinstance(options.holdups, str):
+            resolve_spec(options.holdups, model)  # fail early on a wrong string
         try:
             for name, value in options.start_values.items():
                 el = self._element(name)
@@ -964,7 +966,7 @@ class FMUSession(Session):
         if not self.options.holdups:
             err = self._missing("holdups")
             raise err
-        return read_holdups(self.options.holdups, self.model, self.get_array)
+        return read_holdups(resolve_spec(self.options.holdups, self.model), self.model, self.get_array)
 
     def reopen_spec(self) -> ReopenSpec:
         """Recipe for a worker: the extracted folder, options, values and the state as bytes.
