@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
 import numpy as np
 import pandas as pd
 import pytest
 
 import crbridge
 from crbridge.errors import CapabilityError, ValidationError
+from crbridge.holdups import VesselHoldup
 from crbridge.identify import (
     Identification,
     compare_dynamics,
@@ -143,3 +148,83 @@ def test_python_column_heuristic_vs_identified() -> None:
     # the honest finding: the tray-residence heuristic is far too fast for this high-purity column
     assert cmp["tau_off"].all()
     assert (cmp["tau_ratio"] < 0.1).all()
+
+
+COLUMN_HOLDUPS = {
+    "column": {
+        "kind": "column",
+        "tray_holdup_m3": "Mvol[*]",
+        "tray_liquid_flow_m3_per_min": "Lvol[*]",
+        "diameter_m": "D_c",
+        "weir_length_m": "l_w",
+        "weir_height_m": "h_w",
+        "n_trays": "N",
+        "feed_tray": "NF",
+        "condenser_holdup_m3": {"var": "M_D", "factor": 1 / 40.0},
+        "reboiler_holdup_m3": {"var": "M_B", "factor": 1 / 40.0},
+        "condenser_flow_m3_per_min": {"var": "V", "factor": 1 / 40.0},
+        "reboiler_flow_m3_per_min": {"var": "Lvol[1]", "factor": 1.0},
+    }
+}
+
+
+def test_column_fmu_heuristic_vs_identified(build_project_fmu: Callable[[str, int], Path]) -> None:
+    path = build_project_fmu("column", 2)
+    inputs, outputs = ["L", "V", "F", "zF"], ["xD_out", "xB_out"]
+    with crbridge.open_model(str(path), adapter="fmu", holdups=COLUMN_HOLDUPS) as s:
+        res = crbridge.run_study(
+            {
+                "model": str(path),
+                "adapter": "fmu",
+                "manipulated": ["L", "V"],
+                "disturbances": [
+                    {"name": "F", "allowed_change": 0.2},
+                    {"name": "zF", "allowed_change": 0.05},
+                ],
+                "controlled": outputs,
+            },
+            session=s,
+        )
+        model = part_model(res, res.holdups["column"])
+        ident = identify(s, inputs, outputs, steps=1e-4, t_final=3500.0, n_points=141)
+        jac = s.jacobian(inputs, outputs)
+        slowest = float(np.max(-1.0 / np.linalg.eigvals(jac.A).real))
+    cmp = compare_dynamics(model, ident)
+    assert ident.fits["settled"].all()
+    assert not cmp["k_off"].any()
+    np.testing.assert_allclose(cmp["k_identified"], cmp["k_heuristic"], rtol=0.06)
+    np.testing.assert_allclose(cmp["tau_identified"], slowest, rtol=0.12)
+    assert cmp["tau_off"].all()  # same finding as on the Python model
+
+
+def test_pg_cstr_fmu_heuristic_vs_identified(
+    build_project_fmu: Callable[[str, int], Path], cases: dict[str, Any]
+) -> None:
+    par = cases["pg_cstr"]["parameters"]
+    path = build_project_fmu("pg_cstr", 2)
+    with crbridge.open_model(str(path), adapter="fmu") as s:
+        res = crbridge.run_study(
+            {
+                "model": str(path),
+                "adapter": "fmu",
+                "manipulated": ["qw"],
+                "disturbances": [
+                    {"name": "F_PO", "allowed_change": 0.5 * par["F_PO_kmol_per_h"]},
+                    {"name": "T0", "allowed_change": 5.0},
+                ],
+                "controlled": ["T_out", "C_out"],
+            },
+            session=s,
+        )
+        v = s.get_values(["V", "qw"])
+        # the FMU does not expose q0; the vessel throughput (q0 + qw) / 60 m3/min (docs/models.md section 1)
+        hold = VesselHoldup(volume_m3=v["V"], flow_m3_per_min=(par["q0_m3_per_h"] + v["qw"]) / 60.0)
+        model = part_model(res, hold)
+        ident = identify(s, ["qw", "F_PO", "T0"], ["T_out", "C_out"], steps=1e-3, t_final=60.0, n_points=121)
+    cmp = compare_dynamics(model, ident)
+    # the mixed-vessel rule tau = V/q is the CSTR's dominant time constant (8.64 min, METHODS.md case 4)
+    assert not cmp["k_off"].any()
+    assert not cmp["tau_off"].any()
+    np.testing.assert_allclose(cmp["tau_identified"], cmp["tau_heuristic"], rtol=0.01)
+    q = (par["q0_m3_per_h"] + par["qw_m3_per_h"]) / 60.0
+    assert cmp.loc[("T_out", "qw"), "tau_heuristic"] == pytest.approx(par["V_m3"] / q, rel=1e-3)

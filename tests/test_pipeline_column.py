@@ -4,6 +4,8 @@ model -> Flowsheet plant -> DC map and DRGA (METHODS.md sections 4-7)."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,8 +25,32 @@ STUDY: dict[str, Any] = {
 W = np.concatenate(([0.0], np.logspace(-3, 0, 60)))  # w = 0 first: the steady-state end
 
 
-def _pipeline(model: str, adapter: str) -> dict[str, Any]:
-    res = crbridge.run_study({**STUDY, "model": model, "adapter": adapter})
+#: How the column FMU's variables map to its ColumnHoldup (docs/models.md section 3): volumes and flows
+#: per tray, hardware parameters, drum holdups in kmol / rho, drum throughputs L + D = V and L_1.
+RHO = 40.0  # kmol/m3, docs/models.md section 3
+FMU_HOLDUPS = {
+    "column": {
+        "kind": "column",
+        "tray_holdup_m3": "Mvol[*]",
+        "tray_liquid_flow_m3_per_min": "Lvol[*]",
+        "diameter_m": "D_c",
+        "weir_length_m": "l_w",
+        "weir_height_m": "h_w",
+        "n_trays": "N",
+        "feed_tray": "NF",
+        "condenser_holdup_m3": {"var": "M_D", "factor": 1 / RHO},
+        "reboiler_holdup_m3": {"var": "M_B", "factor": 1 / RHO},
+        "condenser_flow_m3_per_min": {"var": "V", "factor": 1 / RHO},
+        "reboiler_flow_m3_per_min": {"var": "Lvol[1]", "factor": 1.0},
+    }
+}
+
+
+def _pipeline(model: str, adapter: str, **options: Any) -> dict[str, Any]:
+    study = {**STUDY, "model": model, "adapter": adapter}
+    if options:
+        study["adapter_options"] = options
+    res = crbridge.run_study(study)
     dyn = column_dynamics(res.holdups["column"])
     part = part_model(res, dyn)
     fs = Flowsheet(
@@ -98,3 +124,14 @@ def test_python_column_pipeline() -> None:
     _check(run)
     # the LV column with these ranges: no saturation for any disturbance direction
     assert run["dc"].values.max() < 1.0
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_fmu_column_pipeline(build_project_fmu: Callable[[str, int], Path], fmi_version: int) -> None:
+    path = build_project_fmu("column", fmi_version)
+    run = _pipeline(str(path), "fmu", holdups=FMU_HOLDUPS)
+    _check(run)
+    # the FMU and the Python model follow one specification: same plant, same maps
+    ref = _pipeline("column", "python")
+    np.testing.assert_allclose(run["P"].freqresp(W), ref["P"].freqresp(W), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(run["dc"].values, ref["dc"].values, rtol=1e-5, atol=1e-10)
