@@ -57,6 +57,10 @@ _PUBLIC: dict[str, str] = {
     "run_study": "crbridge.perturb",
     # dynamics and topology (METHODS.md sections 5, 6)
     "Flowsheet": "crbridge.flowsheet",
+    "dynamics_from_holdup": "crbridge.heuristics",
+    "part_model": "crbridge.parts",
+    "identify": "crbridge.identify",
+    "compare_dynamics": "crbridge.identify",
     # optimisation (issue 8)
     "Evaluator": "crbridge.evaluator",
     "sweep": "crbridge.evaluator",
