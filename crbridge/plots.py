@@ -9,8 +9,9 @@ Conventions of the pictures
 ---------------------------
 * DC maps: one panel per manipulated variable; x axis log10 of the frequency (rad per time unit),
   y axis the disturbance direction phi in degrees (d = [cos phi, sin phi], 0..180 deg); filled contours
-  of the scaled |u_k| and labelled contour lines, with the DC = 1 contour (actuator saturation) drawn
-  bold in black (linewidth :data:`DC1_LINEWIDTH`, ``gid="dc1"``).
+  of the scaled |u_k| on a log scale (``gid="dc_fill"``) and labelled thin contour lines at the
+  1-2-5 levels (``gid="dc_levels"``), with the DC = 1 contour (actuator saturation) drawn bold in
+  black (linewidth :data:`DC1_LINEWIDTH`, ``gid="dc1"``).
 * DRGA: sign(lambda_ij(0)) |lambda_ij(jw)| against w (log axis); one panel per output, one line per
   input (``gid="drga:<output>:<input>"``), thin grey reference lines at 0 and 1 (``gid="reference"``).
 """
@@ -155,11 +156,13 @@ def plot_dc_map(
             # shading on a log scale (DC spans decades); bands bounded by the contour levels
             floor = max(zmin, zmax * 1e-6, 1e-12)
             edges = sorted({floor * 0.9999, *[lev for lev in levels if floor < lev < zmax], zmax * 1.0001})
-            ax.contourf(lw, phi, np.log10(np.clip(z, floor, None)), levels=np.log10(edges),
-                        cmap="viridis", alpha=0.55)
+            fill = ax.contourf(lw, phi, np.log10(np.clip(z, floor, None)), levels=np.log10(edges),
+                               cmap="viridis", alpha=0.55)
+            fill.set_gid("dc_fill")
             thin = [lev for lev in levels if lev != 1.0]
             if thin:
                 cs = ax.contour(lw, phi, z, levels=thin, colors="0.25", linewidths=0.8)
+                cs.set_gid("dc_levels")
                 ax.clabel(cs, fmt=_level_label, fontsize=7)
         if zmin < 1.0 < zmax:
             cs1 = ax.contour(lw, phi, z, levels=[1.0], colors="black", linewidths=DC1_LINEWIDTH)
@@ -174,6 +177,7 @@ def plot_dc_map(
         ax.set_title(str(name))
         ax.set_xlabel(f"log10 w (w in rad/{time_unit})")
         ax.set_ylabel("disturbance direction (deg)")
+        ax.set_xlim(float(lw.min()), float(lw.max()))
         ax.set_ylim(float(phi.min()), float(phi.max()))
         if phi.max() - phi.min() >= 90:
             ax.set_yticks(np.arange(np.ceil(phi.min() / 30) * 30, phi.max() + 1e-9, 30))

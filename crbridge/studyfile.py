@@ -770,6 +770,10 @@ def _check_model_block(path: Path, text: str, data: Mapping[str, Any]) -> dict[s
         msg = str(err.get("msg", "")).removeprefix("Value error, ")
         if typ in _TYPE_HINTS:
             msg = f"expected {_TYPE_HINTS[typ]}"
+        if not loc:
+            m = re.match(r"^([A-Za-z_][\w.\[\]]*): ", msg)
+            if m:
+                key, loc, msg = m.group(1), _parse_loc(m.group(1)), msg[m.end():]
         line = locate_key(text, loc) if path.suffix.lower() != ".json" else _json_line(text, loc)
         where = f" line {line}:" if line else ""
         full = f"invalid model file {str(path)!r}:{where} {key}: {msg}"

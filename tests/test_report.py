@@ -1,0 +1,188 @@
+"""Reports: the analysis behind them reproduces the published cases, and the verdicts follow the numbers."""
+
+from __future__ import annotations
+
+import base64
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from crbridge.flowsheet import Flowsheet
+from crbridge.lti import TransferMatrix
+from crbridge.report import analyse, write_report
+from crbridge.report.verdicts import fmt_num, pairing_sentence, saturation_verdict
+from crbridge.studyfile import AnalysisOptions
+
+
+def plant(case: dict, scaled: bool = True) -> tuple[TransferMatrix, TransferMatrix | None]:
+    P = TransferMatrix.from_case(case, "P")
+    Pd = TransferMatrix.from_case(case, "Pd") if "Pd" in case else None
+    if scaled and "ranges" in case:
+        P = P.scaled(case["ranges"])
+        Pd = Pd.scaled(case["ranges"]) if Pd is not None else None
+    return P, Pd
+
+
+@pytest.fixture(scope="module")
+def shell(cases):
+    P, Pd = plant(cases["shell_process"])
+    return analyse(P, Pd, AnalysisOptions(w_min=1e-4, w_max=1.0, n_w=120), name="shell")
+
+
+def test_shell_numbers_match_the_published_case(shell, cases):
+    exp = cases["shell_process"]["expected"]
+    assert shell.rga.loc["y1", "u1"] == pytest.approx(exp["rga_ss_11"], abs=0.05)
+    assert shell.pairing == {"y1": "u1", "y2": "u2"}
+    for loop, ref in exp["imc_pi_lambda_2theta"].items():
+        assert shell.tuning.loc[loop, "Kc"] == pytest.approx(ref["Kc"], abs=0.006)
+        assert shell.tuning.loc[loop, "tau_i"] == pytest.approx(ref["tau_i"], rel=0.01)
+    # steady-state DC at 45 deg (d = [1, 1]/sqrt 2) from the published d = [1, 1] value
+    dc45 = shell.dc_steady.loc["45 deg"].iloc[-1]
+    assert dc45 * np.sqrt(2) == pytest.approx(exp["dc_ss"]["[1,1]"], rel=0.01)
+    assert shell.dc_steady.loc["0 deg"].iloc[-1] == pytest.approx(exp["dc_ss"]["[1,0]"], rel=0.01)
+
+
+def test_shell_verdicts_are_stated_from_the_numbers(shell):
+    v = shell.verdicts
+    lam = shell.rga.loc["y1", "u1"]
+    assert v[0] == f"pair y1-u1, y2-u2; lambda11 = {fmt_num(lam, 3)}"
+    assert v[0] == "pair y1-u1, y2-u2; lambda11 = 1.7"
+    sat = {s.mv: s for s in shell.saturation}
+    # u2 saturates at high frequency: the onset is the first grid frequency where |u2| > 1
+    z = shell.dc_map["u2"]
+    over = z > 1
+    k = int(np.min(np.where(over.any(axis=1), over.argmax(axis=1), z.shape[1])))
+    assert sat["u2"].w_onset == pytest.approx(shell.w[k])
+    sentence = next(s for s in v if s.startswith("u2 saturates"))
+    assert f"above {fmt_num(shell.w[k])} rad/min" in sentence
+    rng = sat["u2"].ranges[0]
+    assert f"directions {fmt_num(rng.phi_from_deg, 3)}-{fmt_num(rng.phi_to_deg, 3)} deg" in sentence
+    # u1's map never exceeds 1 in this band: it is said to stay within its allowed change
+    assert sat["u1"].saturates == bool((shell.dc_map["u1"] > 1).any())
+    assert any(s.startswith("y1-u1: Kc = 0.29") for s in v)
+
+
+def test_verdict_changes_when_the_disturbance_grows(cases):
+    P, Pd = plant(cases["shell_process"])
+    big = Pd.scaled([3.0, 3.0])  # three times larger disturbances: DC > 1 already at steady state
+    a = analyse(P, big, AnalysisOptions(w_min=1e-4, w_max=1.0, n_w=60), name="shell x3")
+    sat = {s.mv: s for s in a.saturation}
+    assert any(r.steady_state for r in sat["u1"].ranges)
+    line = next(s for s in a.verdicts if s.startswith("u1 saturates"))
+    assert "already at steady state" in line
+    ss = [r for r in sat["u1"].ranges if r.steady_state][0]
+    phi = a.directions_deg
+    inside = (phi >= ss.phi_from_deg) & (phi <= ss.phi_to_deg)
+    assert np.all(a.dc_map["u1"][inside, 0] > 1)
+    assert not np.any(a.dc_map["u1"][~inside, 0] > 1) or len(sat["u1"].ranges) > 1
+
+
+def test_lv_column_and_mystery_pairing(cases):
+    P, Pd = plant(cases["lv_column"])
+    a = analyse(P, Pd, AnalysisOptions(), name="lv")
+    assert a.verdicts[0] == "pair xD-L, xB-V; lambda11 = 1.81"
+    assert a.rga.loc["xD", "L"] == pytest.approx(cases["lv_column"]["expected"]["rga_ss"][0][0], abs=0.01)
+    P, _ = plant(cases["mystery_process"])
+    m = analyse(P, None, AnalysisOptions(w_min=0.1, w_max=1.0, n_w=30), name="mystery")
+    assert m.pairing == {"y1": "u2", "y2": "u1"}  # the DRGA overturns the steady-state RGA
+    assert m.verdicts[0].startswith("pair y1-u2, y2-u1; lambda12 = 0.333")
+    assert m.drga.shape == (30, 2, 2)
+    assert any("closed_loop_tau" in n for n in m.notes)  # no dead time in the paired elements
+
+
+def test_lsf_flowsheet_report(cases):
+    c = cases["lsf_columns"]
+    fs = Flowsheet.from_dict({**c, "parts": c["parts"]})
+    P, Pd = fs.plant(scaled=True)
+    a = analyse(P, Pd, AnalysisOptions(w_min=1e-3, w_max=1.0, n_w=80, directions=91), name="lsf")
+    pairs = [f"{y}-{u}" for y, u in a.pairing.items()]
+    assert pairs == c["expected"]["pairing"]
+    diag = [a.rga.loc[y, u] for y, u in a.pairing.items()]
+    np.testing.assert_allclose(diag, c["expected"]["rga_ss_diagonal"], atol=0.01)
+    assert all(not s.saturates for s in a.saturation)
+    assert "no MV saturates for any disturbance direction over 0.001-1 rad/min" in a.verdicts
+
+
+def test_uncontrolled_output_offsets(cases):
+    c = cases["hen_no_bypass"]
+    P = TransferMatrix.from_gains(np.array(c["P"]), inputs=c["mvs"], outputs=c["outputs"])
+    Pd = TransferMatrix.from_gains(np.array(c["Pd"]), inputs=c["dvs"], outputs=c["outputs"])
+    a = analyse(P, Pd, AnalysisOptions(controlled=c["controlled"]), name="hen", dynamic=False)
+    exp = c["expected"]
+    assert a.uncontrolled.loc["0 deg", "change of T3"] == pytest.approx(exp["dT3"][0], rel=0.02)
+    assert a.uncontrolled.loc["90 deg", "change of T3"] == pytest.approx(exp["dT3"][2], abs=0.01)
+    assert a.dc_steady.loc["0 deg"].iloc[-1] == pytest.approx(exp["dc"][0], rel=0.02)
+    assert a.tuning is None and any("no IMC-PI tuning" in n for n in a.notes)
+    assert "no MV saturates for any disturbance direction at steady state" in a.verdicts
+
+
+def test_nonsquare_without_controlled_is_refused(cases):
+    from crbridge.errors import NonSquareError
+
+    c = cases["hen_no_bypass"]
+    P = TransferMatrix.from_gains(np.array(c["P"]), inputs=c["mvs"], outputs=c["outputs"])
+    Pd = TransferMatrix.from_gains(np.array(c["Pd"]), inputs=c["dvs"], outputs=c["outputs"])
+    with pytest.raises(NonSquareError, match="analysis.controlled"):
+        analyse(P, Pd, AnalysisOptions(), dynamic=False)
+
+
+def test_saturation_verdict_on_a_known_map():
+    w = np.logspace(-2, 1, 31)
+    phi = np.arange(0.0, 181.0, 10.0)
+    z = np.zeros((phi.size, w.size))
+    z[2:5, 20:] = 2.0  # 20-40 deg, above w[20]
+    z[10, :] = 1.5  # 100 deg already at steady state
+    v = saturation_verdict("LH", w, phi, z)
+    assert [(r.phi_from_deg, r.phi_to_deg, r.steady_state) for r in v.ranges] == [
+        (100.0, 100.0, True), (20.0, 40.0, False)]
+    assert v.ranges[1].w_onset == pytest.approx(w[20])
+    text = str(v)
+    assert text.startswith("LH saturates already at steady state for direction 100 deg (offset)")
+    assert f"above {fmt_num(w[20])} rad/min for directions 20-40 deg" in text
+    assert pairing_sentence({"xD": "L", "xB": "V"}, {"xD": 1.8, "xB": 1.8}) == "pair xD-L, xB-V; lambda11 = 1.8"
+
+
+def test_write_report_files_and_self_contained_html(shell, tmp_path):
+    paths = write_report(shell, tmp_path / "rep")
+    for key in ("gains", "rga", "pairings", "tuning", "dc_steady", "html", "summary", "dc_map", "drga"):
+        assert paths[key].is_file(), key
+    g = pd.read_csv(paths["gains"], index_col=0)
+    np.testing.assert_allclose(g.to_numpy(), shell.gains.to_numpy(), rtol=1e-5)
+    t = pd.read_csv(paths["tuning"], index_col=0)
+    assert list(t.index) == ["y1-u1", "y2-u2"]
+    html = paths["html"].read_text()
+    assert not re.search(r"(src|href)=['\"](?!data:)", html)  # nothing external
+    imgs = re.findall(r"data:image/png;base64,([A-Za-z0-9+/=]+)", html)
+    assert len(imgs) == 2
+    assert all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
+    import html as html_mod
+
+    for v in shell.verdicts:
+        assert f"<li>{html_mod.escape(v)}</li>" in html
+    import json
+
+    summary = json.loads(paths["summary"].read_text())
+    assert summary["pairing"] == {"y1": "u1", "y2": "u2"}
+    assert summary["verdicts"] == shell.verdicts
+
+
+def test_dc_map_png_panels_match_mvs(shell):
+    from crbridge.report import make_figures
+
+    figs = make_figures(shell)
+    dc_fig = figs["dc_map"][1]
+    titled = [ax.get_title() for ax in dc_fig.axes if ax.get_visible() and ax.get_title()]
+    assert titled == shell.mvs
+    drga_fig = figs["drga"][1]
+    n_lines = sum(1 for ax in drga_fig.axes for ln in ax.get_lines() if (ln.get_gid() or "").startswith("drga:"))
+    assert n_lines == len(shell.controlled) * len(shell.mvs)
+
+
+def test_text_summary_and_json_dict(shell):
+    text = shell.text_summary()
+    assert "Verdicts:" in text and "pair y1-u1, y2-u2" in text
+    d = shell.to_dict()
+    assert d["gains"]["index"] == ["y1", "y2"]
+    assert d["saturation"][0]["mv"] == "u1"
