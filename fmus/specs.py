@@ -124,6 +124,9 @@ _PG = ModelSpec(
     ),
 )
 
+#: liquid volume of each reactor: 14 ft3 at 85 % liquid (docs/models.md section 2), m3
+_V_REACTOR = 14 * 0.0283168466 * 0.85
+
 _TWO = ModelSpec(
     name="two_cstr",
     description=(
@@ -138,8 +141,8 @@ _TWO = ModelSpec(
         Var("qw2", "input", 0.825, "m3/h", "water feed to reactor 2", min=0.0, max=1.65),
         Var("F_PO", "input", 18.712, "kmol/h", "propylene-oxide feed (to reactor 1)"),
         Var("T0", "input", 23.9, "degC", "feed temperature (organic feed and both water feeds)"),
-        Var("V1", "parameter", 0.33697, "m3", "liquid volume of reactor 1 (fixed)"),
-        Var("V2", "parameter", 0.33697, "m3", "liquid volume of reactor 2 (fixed)"),
+        Var("V1", "parameter", _V_REACTOR, "m3", "liquid volume of reactor 1 (fixed)"),
+        Var("V2", "parameter", _V_REACTOR, "m3", "liquid volume of reactor 2 (fixed)"),
         Var("C1", "state", 0.3, "kmol/m3", "propylene-oxide concentration in reactor 1"),
         Var("T1", "state", 80.0, "degC", "temperature of reactor 1"),
         Var("C2", "state", 0.05, "kmol/m3", "propylene-oxide concentration in reactor 2"),
