@@ -137,6 +137,9 @@ class Element:
             msg = "the rational form needs both num and den"
             raise ValidationError(msg, key="num" if num is None else "den")
         if num is not None:
+            if k not in (0, 0.0, None):
+                msg = "k is not used in the rational form (the gain is num(0)/den(0)); scale num instead"
+                raise ValidationError(msg, key="k", value=k)
             if _float_tuple(tau, "tau") or _float_tuple(lead, "lead") or second_order is not None:
                 msg = "an Element is either rational (num, den) or k/tau/lead/second_order, not both"
                 raise ValidationError(msg, key="num")
@@ -194,7 +197,7 @@ class Element:
             msg = f"unknown element keys {sorted(unknown)}; expected some of {sorted(_ELEMENT_KEYS)}"
             raise ValidationError(msg, key=sorted(unknown)[0], value=d)
         if "num" in d or "den" in d:
-            return cls(theta=d.get("theta", 0.0), num=d.get("num"), den=d.get("den"))
+            return cls(k=d.get("k", 0.0), theta=d.get("theta", 0.0), num=d.get("num"), den=d.get("den"))
         so = d.get("second_order")
         return cls(
             k=d.get("k", 0.0),
@@ -325,6 +328,27 @@ class Element:
         if self.second_order is not None:
             text += f" /so{self.second_order}"
         return text
+
+
+def _numbers(x: Any, what: str) -> np.ndarray:
+    """``np.asarray(x, dtype=float)`` with a crbridge error for ragged or non-numeric input."""
+    try:
+        return np.asarray(x, dtype=float)
+    except (TypeError, ValueError):
+        msg = f"{what} must be a number or a rectangular array of numbers, got {x!r}"
+        raise ValidationError(msg, key=what, value=x) from None
+
+
+def _matrix(x: Any, what: str, n: int, rows: bool) -> np.ndarray:
+    """State-space B (``rows=True``: n rows) or C (n columns); a 1-D vector is one column / row."""
+    arr = _numbers(x, what)
+    if arr.ndim == 1:
+        arr = arr.reshape(n, 1) if rows and arr.size == n else arr.reshape(1, -1) if not rows else arr
+    if arr.ndim != 2 or (rows and arr.shape[0] != n) or (not rows and arr.shape[1] != n):
+        want = f"({n}, nu)" if rows else f"(ny, {n})"
+        msg = f"{what} must have shape {want} for a {n}-state A; got shape {arr.shape}"
+        raise ValidationError(msg, key=what, value=arr.shape)
+    return arr
 
 
 def _labels(labels: Sequence[str] | None, n: int, prefix: str, what: str) -> list[str]:
@@ -582,7 +606,7 @@ class TransferMatrix(FrequencyModel):
             inputs = list(K.columns) if inputs is None else inputs
             outputs = list(K.index) if outputs is None else outputs
             K = K.to_numpy()
-        Kf = np.atleast_2d(np.asarray(K, dtype=float))
+        Kf = np.atleast_2d(_numbers(K, "K"))
         if Kf.ndim != 2:
             msg = f"gain matrix K must be 2-D (ny, nu), got shape {Kf.shape}"
             raise ValidationError(msg, key="K", value=K)
@@ -594,7 +618,7 @@ class TransferMatrix(FrequencyModel):
         def spread(x: Any, what: str) -> np.ndarray:
             if x is None:
                 return np.zeros(Kf.shape)
-            arr = np.asarray(x, dtype=float)
+            arr = _numbers(x, what)
             if arr.ndim == 1 and arr.shape == (Kf.shape[1],):
                 arr = np.broadcast_to(arr[None, :], Kf.shape)
             try:
@@ -643,15 +667,25 @@ class TransferMatrix(FrequencyModel):
         Element ``(i, j)`` has the common denominator ``det(sI - A)`` and numerator
         ``det(sI - A + B_j C_i) - det(sI - A) + D_ij det(sI - A)``.
         """
-        Am = np.atleast_2d(np.asarray(A, dtype=float))
+        Am = np.atleast_2d(_numbers(A, "A"))
         n = Am.shape[0]
         if Am.shape != (n, n):
             msg = f"A must be square, got shape {Am.shape}"
             raise ValidationError(msg, key="A", value=Am.shape)
-        Bm = np.asarray(B, dtype=float).reshape(n, -1) if np.size(B) else np.zeros((n, 0))
-        Cm = np.asarray(C, dtype=float).reshape(-1, n) if np.size(C) else np.zeros((0, n))
+        Bm = _matrix(B, "B", n, rows=True)
+        Cm = _matrix(C, "C", n, rows=False)
         ny, nu = Cm.shape[0], Bm.shape[1]
-        Dm = np.zeros((ny, nu)) if D is None else np.asarray(D, dtype=float).reshape(ny, nu)
+        if D is None:
+            Dm = np.zeros((ny, nu))
+        else:
+            Dm = np.asarray(_numbers(D, "D"))
+            if Dm.ndim == 0:
+                Dm = np.full((ny, nu), float(Dm))
+            elif Dm.size == ny * nu:
+                Dm = Dm.reshape(ny, nu)
+            else:
+                msg = f"D must be a scalar or ({ny}, {nu}) for C {Cm.shape} and B {Bm.shape}; got {Dm.shape}"
+                raise ValidationError(msg, key="D", value=Dm.shape)
         for name, M in (("A", Am), ("B", Bm), ("C", Cm), ("D", Dm)):
             if not np.all(np.isfinite(M)):
                 msg = f"state-space matrix {name} contains NaN or inf"

@@ -61,6 +61,8 @@ def test_element_from_dict_and_round_trip() -> None:
         ({"num": [1.0], "den": [1.0], "tau": [2.0]}, "either rational"),
         ({"num": [1.0], "den": [0.0]}, "identically zero"),
         ({"k": 1.0, "second_order": (0.0, 0.5)}, "wn > 0"),
+        ({"k": 2.0, "num": [1.0], "den": [1.0, 1.0]}, "k is not used in the rational form"),
+        ({"k": 1.0, "tau": [[1.0, 2.0], [3.0]]}, "tau"),
     ],
 )
 def test_element_bad_input_is_validation_error(kwargs: dict, match: str) -> None:
@@ -152,6 +154,23 @@ def test_state_space_mimo_with_feedthrough() -> None:
     np.testing.assert_allclose(P.gain_matrix(), D - C @ np.linalg.solve(A, B), rtol=1e-10)
 
 
+def test_state_space_shape_errors() -> None:
+    A = np.diag([-1.0, -2.0])
+    with pytest.raises(ValidationError, match=r"B must have shape \(2, nu\)"):
+        TransferMatrix.from_state_space(A, np.ones((3, 1)), np.ones((1, 2)))
+    with pytest.raises(ValidationError, match=r"C must have shape \(ny, 2\)"):
+        TransferMatrix.from_state_space(A, np.ones((2, 1)), np.ones((1, 3)))
+    with pytest.raises(ValidationError, match="D must be a scalar"):
+        TransferMatrix.from_state_space(A, np.ones((2, 1)), np.ones((1, 2)), np.ones((2, 2)))
+    with pytest.raises(ValidationError, match="A must be square"):
+        TransferMatrix.from_state_space(np.ones((2, 3)), np.ones((2, 1)), np.ones((1, 2)))
+    with pytest.raises(ValidationError, match="rectangular array of numbers"):
+        TransferMatrix.from_state_space([[1.0], [1.0, 2.0]], [1.0], [1.0])
+    # vectors are one input column / one output row; scalar D broadcasts
+    P = TransferMatrix.from_state_space(A, [1.0, 1.0], [1.0, 0.0], 0.5)
+    assert P.gain_matrix()[0, 0] == pytest.approx(1.0 + 0.5)
+
+
 def test_from_gains_broadcasting_and_dataframe() -> None:
     K = pd.DataFrame([[1.0, 2.0], [3.0, 4.0]], index=["a", "b"], columns=["p", "q"])
     P = TransferMatrix.from_gains(K, tau=10.0, theta=[1.0, 2.0])
@@ -167,6 +186,8 @@ def test_from_gains_broadcasting_and_dataframe() -> None:
         TransferMatrix.from_gains(K, tau=[1.0, 2.0, 3.0])
     with pytest.raises(ValidationError, match="NaN or inf"):
         TransferMatrix.from_gains([[1.0, np.nan]])
+    with pytest.raises(ValidationError, match="tau must be a number or a rectangular array"):
+        TransferMatrix.from_gains(K, tau=[[1.0, [2.0, 3.0]], [1.0, 1.0]])
 
 
 def test_select_getitem_and_errors(cases: dict) -> None:
