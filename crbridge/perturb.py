@@ -83,7 +83,7 @@ class _Context:
 
 
 def _capabilities(session: Session) -> Capabilities:
-    return getattr(getattr(session, "adapter", None), "capabilities", None) or Capabilities()
+    return session.capabilities if isinstance(session, Session) else Capabilities()
 
 
 # --- preparation ---------------------------------------------------------------------------------------
@@ -352,8 +352,6 @@ def steady_state_gain(jac: Jacobian, sparse_threshold: int = 200) -> np.ndarray:
             msg = f"the state matrix A ({n}x{n}) is singular: A^-1 B is not finite"
             raise SingularGainError(msg, matrix="A", shape=A.shape, cond=float("inf"))
     else:
-        import scipy.linalg as sla
-
         cond = float(np.linalg.cond(A)) if np.all(np.isfinite(A)) else float("inf")
         if not np.isfinite(cond) or cond > 1e14:
             msg = (
@@ -362,7 +360,11 @@ def steady_state_gain(jac: Jacobian, sparse_threshold: int = 200) -> np.ndarray:
                 "K = D - C A^-1 B does not exist"
             )
             raise SingularGainError(msg, matrix="A", shape=A.shape, cond=cond)
-        X = sla.lu_solve(sla.lu_factor(A), B)
+        try:
+            X = np.linalg.solve(A, B)
+        except np.linalg.LinAlgError as exc:  # cond above guards this; keep numpy's error away anyway
+            msg = f"the state matrix A ({n}x{n}) is singular ({exc})"
+            raise SingularGainError(msg, matrix="A", shape=A.shape, cond=cond) from None
     return D - C @ X
 
 
