@@ -531,6 +531,29 @@ class Flowsheet:
             ranges=ranges,
         )
 
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict, the inverse of :meth:`from_dict` (parts must be TransferMatrix objects).
+
+        Raises
+        ------
+        FlowsheetError
+            A part is another kind of FrequencyModel (it has no data form).
+        """
+        parts: dict[str, Any] = {}
+        for name, model in self.parts.items():
+            if not isinstance(model, TransferMatrix):
+                msg = f"part {name!r} is a {type(model).__name__}; only TransferMatrix parts serialise"
+                raise FlowsheetError(msg, part=name)
+            parts[name] = model.to_dict()
+        return {
+            "parts": parts,
+            "connections": [[c.source, c.target, c.gain] for c in self.connections],
+            "mvs": list(self.mvs),
+            "dvs": list(self.dvs),
+            "outputs": list(self.outputs),
+            "ranges": dict(self.ranges),
+        }
+
     def __repr__(self) -> str:
         return (
             f"Flowsheet(parts={list(self.parts)}, connections={len(self.connections)}, "

@@ -323,3 +323,28 @@ def test_docs_dynamics_examples(monkeypatch: pytest.MonkeyPatch, capsys: pytest.
     out = capsys.readouterr().out
     assert "singular at omega = 0 rad/min" in out
     assert "xDH-LH, xBL-QRH, xDL-LL" in out
+
+
+def test_to_dict_round_trip_through_json(lsf: dict[str, Any]) -> None:
+    import json
+
+    fs = Flowsheet.from_dict(lsf)
+    again = Flowsheet.from_dict(json.loads(json.dumps(fs.to_dict())))
+    w = np.logspace(-3, 0, 20)
+    for a, b in zip(fs.plant(), again.plant(), strict=True):
+        np.testing.assert_allclose(a.freqresp(w), b.freqresp(w), rtol=1e-14)
+    with pytest.raises(FlowsheetError, match="only TransferMatrix parts serialise"):
+        Flowsheet({"U": _UserModel(["a"], ["y"])}, mvs=["a"], outputs=["y"]).to_dict()
+
+
+def test_qualified_external_input_adds_to_a_connected_input() -> None:
+    # A.r receives the recycle B.r and an external disturbance: r_total = B.r + d
+    fs = Flowsheet(_two_parts(), [("A.y", "B.y"), ("B.r", "A.r")], mvs=["u"], dvs=["A.r"], outputs=["y"])
+    P, Pd = fs.plant()
+    w = np.array([0.1, 1.0])
+    s = 1j * w
+    g = 1.0 / (s + 1.0)  # A: y = u + g r ; B: r = y  ->  y = (u + g d) / (1 - g)
+    np.testing.assert_allclose(P.freqresp(w)[:, 0, 0], 1.0 / (1.0 - g))
+    np.testing.assert_allclose(Pd.freqresp(w)[:, 0, 0], g / (1.0 - g))
+    with pytest.raises(FlowsheetError, match="already connected"):
+        Flowsheet(_two_parts(), [("A.y", "B.y"), ("B.r", "A.r")], mvs=["u"], dvs=["r"], outputs=["y"]).plant()
