@@ -129,3 +129,29 @@ def test_run_outcome_round_trip() -> None:
     assert back.context == "part"
     failed = execution.RunOutcome("u1", 2.0, None, False, 1, "no convergence")
     assert execution.RunOutcome.from_dict(failed.to_dict()).y is None
+
+
+@pytest.mark.slow
+def test_external_simulator_in_workers(tmp_path: Path) -> None:
+    """A third-party adapter (simulator in a subprocess): each worker starts its own simulator."""
+    import hashlib
+
+    from crbridge_jsonsim import case_path
+
+    study = {
+        "name": "pg via jsonsim",
+        "model": str(case_path("pg_cstr")),
+        "adapter": "jsonsim",
+        "manipulated": ["qw"],
+        "disturbances": [{"name": "F_PO", "allowed_change": 9.356}, {"name": "T0", "allowed_change": 5.0}],
+        "controlled": ["T_out", "C_out"],
+        "gains": {"method": "fd"},
+    }
+    serial = run_study(study)
+    with ProcessPoolExecutor(2) as pool:
+        par = run_study(study, executor=pool, study_dir=tmp_path / "dir")
+    _same(serial, par)
+    digest = hashlib.sha256(Path(study["model"]).read_bytes()).hexdigest()
+    assert par.provenance["model_sha256"] == digest
+    assert par.provenance["adapter"] == "jsonsim"
+    assert "reactor" in par.holdups
