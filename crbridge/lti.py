@@ -544,7 +544,11 @@ class TransferMatrix(FrequencyModel):
     ) -> None:
         if isinstance(elements, np.ndarray):
             elements = elements.tolist()
-        rows = list(elements)
+        try:
+            rows = list(elements)
+        except TypeError:
+            msg = f"elements must be a nested list (rows of elements), got {type(elements).__name__}"
+            raise ValidationError(msg, key="elements", value=elements) from None
         if not rows or any(isinstance(r, (str, Mapping, Element)) or np.isscalar(r) for r in rows):
             msg = "elements must be a non-empty nested list (rows of elements), e.g. [[g11, g12], [g21, g22]]"
             raise ValidationError(msg, key="elements", value=elements)

@@ -157,3 +157,11 @@ def test_parse_pairing_forms() -> None:
         parse_pairing(["ww", "x", "y-z"], outs, ins)
     with pytest.raises(ValidationError, match="one input for each"):
         parse_pairing(["x"], outs, ins)
+
+
+@pytest.mark.parametrize("factor", [1e200, 1e-200])
+def test_niederlinski_extreme_magnitudes(factor: float) -> None:
+    K = np.array([[2.0, 0.5, 0.1], [0.3, 1.0, 0.2], [0.1, 0.4, 3.0]])
+    assert niederlinski(factor * K) == pytest.approx(niederlinski(K), rel=1e-12)
+    table = recommend_pairing(factor * K)
+    assert table.loc[1, "niederlinski"] == pytest.approx(niederlinski(K), rel=1e-12)

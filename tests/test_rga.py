@@ -322,3 +322,10 @@ def test_permutation_equivariance(args: tuple[np.ndarray, list[int], list[int]])
     A, p, q = args
     lam = rga(A)
     np.testing.assert_allclose(rga(A[np.ix_(p, q)]), lam[np.ix_(p, q)], atol=_tol(lam))
+
+
+@pytest.mark.parametrize("factor", [1e300, 1e-300])
+def test_extreme_magnitudes_do_not_overflow(factor: float) -> None:
+    A = np.array([[1.0, 2.0], [3.0, -4.0]])
+    np.testing.assert_allclose(rga(factor * A), rga(A), rtol=1e-12)
+    assert condition_number(factor * A) == pytest.approx(condition_number(A))

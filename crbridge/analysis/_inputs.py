@@ -42,6 +42,7 @@ __all__ = [
     "check_invertible",
     "direction_labels",
     "inverse_checked",
+    "normalised",
     "parse_pairing",
     "pinv_checked",
     "solve_checked",
@@ -111,6 +112,17 @@ class Plant:
             None,
             self.time_unit,
         )
+
+
+def normalised(values: np.ndarray) -> np.ndarray:
+    """Each matrix of a stack divided by its largest magnitude (1 for a zero matrix).
+
+    Condition numbers, relative gains, the Niederlinski index and ``A^-1 B`` (with both scaled) do
+    not change under a common factor; normalising first keeps SVD, inverse and determinant clear of
+    overflow and underflow for gains like 1e300 or 1e-300.
+    """
+    scale = np.max(np.abs(values), axis=(-2, -1), keepdims=True)
+    return values / np.where(scale > 0, scale, 1.0)
 
 
 def _check_finite(values: np.ndarray, name: str, outputs: list[str], inputs: list[str], w: Any) -> None:
@@ -268,7 +280,7 @@ def check_invertible(
     if values.shape[-2] != n:
         msg = f"{name} must be square for this method; it is {values.shape[-2]}x{n}"
         raise NonSquareError(msg, matrix=name, shape=values.shape[-2:])
-    sv = np.linalg.svd(values, compute_uv=False)
+    sv = np.linalg.svd(normalised(values), compute_uv=False)
     smax, smin = sv[:, 0], sv[:, -1]
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.where(smin > 0, smax / np.where(smin > 0, smin, 1.0), np.inf)
@@ -295,7 +307,8 @@ def check_invertible(
 def inverse_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_LIMIT) -> np.ndarray:
     """Inverse of each matrix of a square stack after :func:`check_invertible`."""
     check_invertible(values, plant, cond_limit)
-    return np.linalg.inv(values)
+    scale = np.max(np.abs(values), axis=(-2, -1), keepdims=True)
+    return np.linalg.inv(values / scale) / scale
 
 
 def solve_checked(
@@ -303,12 +316,13 @@ def solve_checked(
 ) -> np.ndarray:
     """``A^-1 B`` on stacks ``(nw, n, n)``, ``(nw, n, m)`` after :func:`check_invertible`."""
     check_invertible(A, plant, cond_limit, what)
-    return np.linalg.solve(A, B)
+    scale = np.max(np.abs(A), axis=(-2, -1), keepdims=True)
+    return np.linalg.solve(A / scale, B / scale)
 
 
 def pinv_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_LIMIT) -> np.ndarray:
     """Moore-Penrose pseudo-inverse of a stack ``(nw, ny, nu)``; refuses rank-deficient matrices."""
-    sv = np.linalg.svd(values, compute_uv=False)
+    sv = np.linalg.svd(normalised(values), compute_uv=False)
     smax, smin = sv[:, 0], sv[:, -1]
     k_min = min(values.shape[1:])
     shape = values.shape[1:]
@@ -329,7 +343,8 @@ def pinv_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_LIMI
             f"condition number {cond[k]:.3g} > {cond_limit:.3g}"
         )
         raise IllConditionedError(msg, matrix=plant.name, shape=shape, cond=float(cond[k]))
-    return np.linalg.pinv(values)
+    scale = np.max(np.abs(values), axis=(-2, -1), keepdims=True)
+    return np.linalg.pinv(values / scale) / scale
 
 
 def _index(item: Any, labels: list[str], what: str) -> int:

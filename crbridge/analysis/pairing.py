@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from crbridge.analysis._inputs import COND_LIMIT, as_plant, check_invertible, parse_pairing
+from crbridge.analysis._inputs import COND_LIMIT, as_plant, check_invertible, normalised, parse_pairing
 from crbridge.analysis.rga import _rga_values, drga
 from crbridge.errors import AnalysisError, NonSquareError, ValidationError
 
@@ -91,7 +91,7 @@ def niederlinski(P: Any, pairing: Any = None, *, cond_limit: float = COND_LIMIT)
     K, outputs, inputs, plant = _steady_square(P, "the Niederlinski index")
     perm = parse_pairing(pairing, outputs, inputs)
     check_invertible(K[None], plant, cond_limit)
-    Kt = K[:, perm]
+    Kt = normalised(K)[:, perm]  # NI is invariant to a common factor; avoids det overflow/underflow
     diag = np.diag(Kt)
     if np.any(diag == 0):
         zero = [f"{outputs[i]}-{inputs[perm[i]]}" for i in np.flatnonzero(diag == 0)]
@@ -146,6 +146,7 @@ def recommend_pairing(
         )
         raise ValidationError(msg, key="max_size", value=n)
     lam0 = _rga_values(plant0, False, cond_limit)[0]
+    K = normalised(K)  # NI below is invariant to a common factor
     perms = np.array(list(itertools.permutations(range(n))), dtype=int)
     rows = np.arange(n)
     lam_p = lam0[rows, perms]  # (npairs, n)

@@ -21,6 +21,7 @@ from crbridge.analysis._inputs import (
     Plant,
     as_plant,
     inverse_checked,
+    normalised,
     parse_pairing,
     pinv_checked,
     steady_gain,
@@ -33,6 +34,17 @@ __all__ = ["condition_number", "drga", "rga", "rga_number"]
 
 def _rga_values(plant: Plant, pseudo_inverse: bool, cond_limit: float) -> np.ndarray:
     ny, nu = plant.shape
+    # the RGA is invariant to a common factor: work on normalised matrices (no overflow/underflow)
+    plant = Plant(
+        normalised(plant.values),
+        plant.w,
+        plant.outputs,
+        plant.inputs,
+        plant.labelled,
+        plant.name,
+        plant.model,
+        plant.time_unit,
+    )
     if ny == nu:
         inv = inverse_checked(plant.values, plant, cond_limit)
     else:
@@ -218,7 +230,7 @@ def condition_number(P: Any, w: Any = None) -> Any:
         "how close to singular" and singular is a valid answer). With ``w``, a Series indexed by ``w``.
     """
     plant = as_plant(P, w)
-    sv = np.linalg.svd(plant.values, compute_uv=False)
+    sv = np.linalg.svd(normalised(plant.values), compute_uv=False)
     smax, smin = sv[:, 0], sv[:, -1]
     tiny = smin <= smax * max(plant.shape) * np.finfo(float).eps
     with np.errstate(divide="ignore", invalid="ignore"):
