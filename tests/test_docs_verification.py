@@ -11,6 +11,8 @@ import pytest
 
 mpl.use("Agg")
 
+pytestmark = pytest.mark.slow  # builds two FMUs and runs a dozen closed loops (about 10 s)
+
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "verification.md"
 
 

@@ -327,7 +327,6 @@ def two_cstr_models(two_cstr_fmu2, tmp_path_factory):
     cs.close()
 
 
-@pytest.mark.slow
 def test_two_cstr_fmu_negative_throughput_saturation_verdict(two_cstr_models) -> None:
     P, Pd, cs = two_cstr_models
     limits = {"qw1": 4.5, "qw2": 0.825}  # mid-range: allowed change = nominal (docs/models.md section 2)
