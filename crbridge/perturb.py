@@ -571,6 +571,43 @@ def _file_hash(ref: Any) -> str | None:
         return None
 
 
+def _compute(
+    study: Study,
+    ctx: _Context,
+    executor: Executor | None,
+    log: Any,
+    bar: _Progress,
+    stamp: str,
+    t0: float,
+    model_hash: str | None,
+    extra_sessions: list[Session],
+) -> StudyResult:
+    """Gains of the main study and of every part, assembled into a result."""
+    timeout = study.gains.timeout
+    cols, jac, holdups, note, n_eval = _evaluate(ctx, study, executor, log, bar)
+    parts: dict[str, StudyResult] = {}
+    for part in study.parts:
+        psession = ctx.session
+        if part.model is not None:
+            psession = open_session(part.model, part.adapter, part.adapter_options)
+            extra_sessions.append(psession)
+        pctx = _prepare(
+            psession, part.name, [(s, "input") for s in part.inputs], part.outputs, study.steps, timeout
+        )
+        if log is not None:
+            log.check_context(part.name, {i.name: i.nominal for i in pctx.inputs})
+        pcols, pjac, phold, pnote, pn = _evaluate(pctx, study, executor, log, bar)
+        n_eval += pn
+        part_hash = _file_hash(part.model) if part.model else model_hash
+        parts[part.name] = _assemble(
+            study, pctx, pcols, pjac, phold, pnote, {}, pn, stamp, t0, executor, part_hash
+        )
+    if any(p.model is None for p in study.parts):  # parts moved the shared session: back to nominal
+        names = [i.name for i in ctx.inputs]
+        _restore_nominal(ctx, names, np.array([i.nominal for i in ctx.inputs]), timeout)
+    return _assemble(study, ctx, cols, jac, holdups, note, parts, n_eval, stamp, t0, executor, model_hash)
+
+
 def run_study(
     study: Study | Mapping[str, Any],
     session: Session | None = None,
@@ -628,53 +665,20 @@ def run_study(
         bool(progress), 2 * (len(study.inputs) + sum(len(p.inputs) for p in study.parts)), study.name
     )
     try:
-        timeout = study.gains.timeout
         specs = [(s, "mv") for s in study.manipulated] + [(s, "dv") for s in study.disturbances]
-        ctx = _prepare(session, "", specs, study.controlled, study.steps, timeout)
+        ctx = _prepare(session, "", specs, study.controlled, study.steps, study.gains.timeout)
         model_hash = _file_hash(study.model)
         log = None
+        stored = None
         if study_dir is not None:
             log = StudyDir.open(study_dir, study, {"": {i.name: i.nominal for i in ctx.inputs}}, model_hash)
             stored = log.load_result()
-            if stored is not None:
-                return stored
-        cols, jac, holdups, note, n_eval = _evaluate(ctx, study, executor, log, bar)
-        parts: dict[str, StudyResult] = {}
-        for part in study.parts:
-            psession = session
-            if part.model is not None:
-                psession = open_session(part.model, part.adapter, part.adapter_options)
-                extra_sessions.append(psession)
-            pctx = _prepare(
-                psession, part.name, [(s, "input") for s in part.inputs], part.outputs, study.steps, timeout
-            )
+        if stored is not None:
+            result = stored
+        else:
+            result = _compute(study, ctx, executor, log, bar, stamp, t0, model_hash, extra_sessions)
             if log is not None:
-                log.check_context(part.name, {i.name: i.nominal for i in pctx.inputs})
-            pcols, pjac, phold, pnote, pn = _evaluate(pctx, study, executor, log, bar)
-            n_eval += pn
-            parts[part.name] = _assemble(
-                study,
-                pctx,
-                pcols,
-                pjac,
-                phold,
-                pnote,
-                {},
-                pn,
-                stamp,
-                t0,
-                executor,
-                _file_hash(part.model) if part.model else model_hash,
-            )
-        if any(p.model is None for p in study.parts):  # parts moved the shared session: back to nominal
-            _restore_nominal(
-                ctx, [i.name for i in ctx.inputs], np.array([i.nominal for i in ctx.inputs]), timeout
-            )
-        result = _assemble(
-            study, ctx, cols, jac, holdups, note, parts, n_eval, stamp, t0, executor, model_hash
-        )
-        if log is not None:
-            log.write_result(result)
+                log.write_result(result)
     finally:
         bar.close()
         for s in extra_sessions:

@@ -416,3 +416,20 @@ def test_docs_examples_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> N
     (tmp_path / "study.toml").write_text(toml, encoding="utf-8")
     st = crbridge.Study.from_toml(tmp_path / "study.toml")
     assert st.gains.cross_check is True
+
+
+def test_pg_cstr_fmu_matches_python_model(pg_cstr_fmu2: Path, cases: dict[str, Any]) -> None:
+    """The same study through the FMU adapter (exact path, FD cross-check) and the Python adapter."""
+    st = _pg_study("auto", model=str(pg_cstr_fmu2), adapter="fmu", adapter_options={"interface": "me"})
+    st["gains"] = {"method": "auto", "cross_check": True}
+    fmu = run_study(st)
+    py = run_study(_pg_study("exact"))
+    assert (fmu.diagnostics["method"] == "exact").all()
+    assert (fmu.diagnostics["cross_check"] < 1e-3).all()
+    np.testing.assert_allclose(
+        fmu.gains(scaled=True).to_numpy(), py.gains(scaled=True).to_numpy(), rtol=1e-6, atol=1e-9
+    )
+    assert fmu.P_fully_scaled.loc["T_out", "qw"] == pytest.approx(
+        cases["pg_cstr"]["expected"]["P_gain"], abs=0.0015
+    )
+    assert fmu.provenance["model_sha256"] is not None

@@ -156,3 +156,13 @@ def test_parallel_runs_logged(tmp_path: Path) -> None:
     assert len(keys) == len(set(keys)) == r.provenance["runs"]
     again = run_study(pm.study("fragile"), study_dir=d)
     assert again.failures == r.failures
+
+
+def test_stored_result_still_warns(tmp_path: Path) -> None:
+    from crbridge.errors import NonlinearityWarning
+
+    with pytest.warns(NonlinearityWarning):
+        first = run_study(pm.study("kink"), study_dir=tmp_path / "k")
+    with pytest.warns(NonlinearityWarning):
+        again = run_study(pm.study("kink"), study_dir=tmp_path / "k")
+    assert again.to_dict() == first.to_dict()
