@@ -814,3 +814,48 @@ def test_faulty_error_status_and_nan_output(
     assert h.get(["u", "y"]).tolist() == [1.0, 2.0]
     h.set(["u"], [3.0])
     assert h.dx()[0] == pytest.approx(4.0)
+
+
+# --- docs/fmus.md ---------------------------------------------------------------------------------------
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "fmus.md"
+
+
+def test_docs_examples_run(
+    fmu_cache: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import re
+
+    monkeypatch.setenv("CRBRIDGE_FMU_CACHE", str(fmu_cache))
+    blocks = re.findall(r"```python\n(.*?)```", DOC.read_text(encoding="utf-8"), flags=re.S)
+    assert blocks
+    for block in blocks:
+        exec(compile(block, str(DOC), "exec"), {})
+    out = capsys.readouterr().out
+    assert "['column', 'faulty', 'pg_cstr', 'two_cstr']" in out
+    assert "82.47" in out
+
+
+@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty"])
+def test_docs_value_reference_table_matches_the_fmus(
+    build_project_fmu: Callable[[str, int], Path], name: str
+) -> None:
+    import re
+
+    from fmpy import read_model_description
+
+    text = DOC.read_text(encoding="utf-8")
+    table = text[text.index("| model      | value references") :]
+    row = next(line for line in table.splitlines() if line.startswith(f"| `{name}`"))
+    md3 = read_model_description(str(build_project_fmu(name, 3)))
+    variables = {v.name: v for v in md3.modelVariables}
+    checked = 0
+    for var_name, first, last in re.findall(r"([A-Za-z_][\w()]*) (\d+)(?:-(\d+))?", row):
+        if var_name not in variables:
+            continue
+        v = variables[var_name]
+        assert v.valueReference == int(first), var_name
+        size = int(np.prod(v.shape)) if v.shape else 1
+        assert (int(last) - int(first) + 1 if last else 1) == size, var_name
+        checked += 1
+    assert checked >= len([v for v in md3.modelVariables if not v.name.startswith("der(")]) - 1
