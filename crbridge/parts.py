@@ -49,6 +49,7 @@ __all__ = [
     "gains_frame",
     "infer_column_roles",
     "part_model",
+    "parts_from_study",
     "resolve_rules",
     "rules_frame",
     "vessel_rules",
@@ -516,3 +517,65 @@ def part_model(
     table = resolve_rules(outs, ins, dynamics, rules=rules, roles=roles, overrides=overrides, default=default)
     elements = [[table[(o, i)].element(frame.loc[o, i]) for i in ins] for o in outs]
     return TransferMatrix(elements, inputs=ins, outputs=outs, time_unit=time_unit)
+
+
+def parts_from_study(
+    result: Any,
+    *,
+    holdups: Mapping[str, str] | None = None,
+    roles: Mapping[str, Mapping[str, Any]] | None = None,
+    overrides: Mapping[str, Mapping[tuple[str, str], PairRule | Mapping[str, Any]]] | None = None,
+    default: PairRule | Mapping[str, Any] | None = None,
+    time_unit: str | None = None,
+) -> dict[str, TransferMatrix]:
+    """Part models of every component part of a StudyResult (its ``parts``), ready for a Flowsheet.
+
+    Each part's gains come from its own part result (all its inputs, MVs, DVs and intermediate
+    variables alike, unscaled) and its dynamics from the holdup record of the same name (in the part
+    result or the study's ``holdups``), by :func:`part_model`.
+
+    Parameters
+    ----------
+    result
+        A :class:`crbridge.StudyResult` whose study declared ``parts``.
+    holdups
+        Part name -> holdup name, when a part's holdup record has another name.
+    roles, overrides
+        Per part name, as for :func:`part_model`.
+    default
+        Rule for pairs without a rule (e.g. a part without holdup data).
+    time_unit
+        Time unit of the part models (default the study's provenance or ``"min"``).
+
+    Raises
+    ------
+    ValidationError
+        The result has no parts, or a part has neither holdup data nor a ``default`` rule.
+    """
+    part_results = getattr(result, "parts", None) or {}
+    if not part_results:
+        msg = "the study result has no component parts; declare 'parts' in the study (or use part_model)"
+        raise ValidationError(msg, key="parts")
+    unit = time_unit or str(getattr(result, "provenance", {}).get("time_unit", "min") or "min")
+    models: dict[str, TransferMatrix] = {}
+    for name, part in part_results.items():
+        key = (holdups or {}).get(name, name)
+        record = (getattr(part, "holdups", None) or {}).get(key) or (
+            getattr(result, "holdups", None) or {}
+        ).get(key)
+        if record is None and default is None:
+            msg = (
+                f"part {name!r} has no holdup record {key!r} (available: "
+                f"{sorted(getattr(result, 'holdups', {}) or {})}); map it with holdups={{{name!r}: ...}} "
+                "or give a default rule"
+            )
+            raise ValidationError(msg, key=name)
+        models[name] = part_model(
+            part,
+            record,
+            roles=(roles or {}).get(name),
+            overrides=(overrides or {}).get(name),
+            default=default,
+            time_unit=unit,
+        )
+    return models

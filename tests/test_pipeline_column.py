@@ -12,9 +12,10 @@ import numpy as np
 import pytest
 
 import crbridge
+from crbridge.errors import ValidationError
 from crbridge.flowsheet import Flowsheet
 from crbridge.heuristics import column_dynamics
-from crbridge.parts import part_model
+from crbridge.parts import part_model, parts_from_study
 
 STUDY: dict[str, Any] = {
     "name": "column",
@@ -135,3 +136,26 @@ def test_fmu_column_pipeline(build_project_fmu: Callable[[str, int], Path], fmi_
     ref = _pipeline("column", "python")
     np.testing.assert_allclose(run["P"].freqresp(W), ref["P"].freqresp(W), rtol=1e-6, atol=1e-12)
     np.testing.assert_allclose(run["dc"].values, ref["dc"].values, rtol=1e-5, atol=1e-10)
+
+
+def test_study_parts_route_matches_direct_route() -> None:
+    """A study that declares the column as a component part gives the same plant via parts_from_study."""
+    part_inputs = ["L", "V", {"name": "F", "allowed_change": 0.2}, {"name": "zF", "allowed_change": 0.05}]
+    study = {
+        **STUDY,
+        "model": "column",
+        "adapter": "python",
+        "parts": [{"name": "column", "inputs": part_inputs, "outputs": ["xD_out", "xB_out"]}],
+    }
+    res = crbridge.run_study(study)
+    parts = parts_from_study(res)
+    assert list(parts) == ["column"]
+    fs = Flowsheet(parts, mvs=["L", "V"], dvs=["F", "zF"], outputs=res.outputs, ranges=res.allowed_change)
+    P, Pd = fs.plant()
+    ref = _pipeline("column", "python")
+    np.testing.assert_allclose(P.freqresp(W), ref["P"].freqresp(W), rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(Pd.freqresp(W), ref["Pd"].freqresp(W), rtol=1e-9, atol=1e-14)
+    with pytest.raises(ValidationError, match="no component parts"):
+        parts_from_study(ref["result"])
+    with pytest.raises(ValidationError, match="no holdup record 'drum'"):
+        parts_from_study(res, holdups={"column": "drum"})
