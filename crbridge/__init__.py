@@ -30,6 +30,7 @@ _PUBLIC: dict[str, str] = {
     "disturbance_cost": "crbridge.analysis.disturbance",
     "dc_map": "crbridge.analysis.disturbance",
     "uncontrolled_offset": "crbridge.analysis.disturbance",
+    "disturbance_condition_number": "crbridge.analysis.disturbance",
     "niederlinski": "crbridge.analysis.pairing",
     "recommend_pairing": "crbridge.analysis.pairing",
     "imc_pi": "crbridge.analysis.tuning",

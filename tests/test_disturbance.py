@@ -295,3 +295,51 @@ def test_dc_map_is_symmetric_under_half_turn(phi: float, scale: float) -> None:
     # the map is linear in the disturbance magnitude
     big = dc_map(P.scaled([1, 1, 1]), Pd.scaled([scale, scale]), w, angles=[phi])
     np.testing.assert_allclose(big.dc[:, 0], scale * m.dc[:, 0], rtol=1e-10)
+
+
+def test_disturbance_condition_number_bounds() -> None:
+    from crbridge import disturbance_condition_number
+
+    K = np.array([[4.0, 1.0], [2.0, 3.0]])
+    U, s, _ = np.linalg.svd(K)
+    # a disturbance in the plant's strong output direction costs least (gamma_d = 1), in the weak
+    # one most (gamma_d = condition number)
+    assert disturbance_condition_number(K, U[:, [0]], [1.0]) == pytest.approx(1.0)
+    assert disturbance_condition_number(K, U[:, [1]], [1.0]) == pytest.approx(s[0] / s[1])
+    rng = np.random.default_rng(2)
+    Kd = rng.standard_normal((2, 3))
+    D = rng.standard_normal((5, 3))
+    gamma = disturbance_condition_number(K, Kd, D)
+    gd = Kd @ D.T
+    expected = s[0] * np.linalg.norm(np.linalg.solve(K, gd), axis=0) / np.linalg.norm(gd, axis=0)
+    np.testing.assert_allclose(gamma, expected)
+    assert np.all((gamma >= 1 - 1e-12) & (gamma <= s[0] / s[1] + 1e-12))
+
+
+def test_disturbance_condition_number_labelled_and_over_frequency(cases: dict) -> None:
+    from crbridge import disturbance_condition_number
+
+    P, Pd = _models(cases["shell_process"])
+    ss = disturbance_condition_number(P, Pd)
+    assert isinstance(ss, pd.Series)
+    assert list(ss.index) == ["[1, 0]", "[0, 1]"]
+    w = np.logspace(-3, 0, 6)
+    table = disturbance_condition_number(P, Pd, None, w)
+    assert table.shape == (6, 2)
+    assert table.iloc[0, 0] == pytest.approx(ss.iloc[0], rel=1e-2)
+    with pytest.raises(AnalysisError, match="no effect"):
+        disturbance_condition_number(np.eye(2), np.zeros((2, 1)), [1.0])
+    with pytest.raises(NonSquareError):
+        disturbance_condition_number(np.ones((3, 2)), np.ones((3, 1)))
+
+
+def test_disturbance_cost_plot_over_frequency(cases: dict) -> None:
+    P, Pd = _models(cases["shell_process"])
+    w = np.logspace(-3, 0, 30)
+    fig = disturbance_cost(P, Pd, [1.0, 1.0], w).plot()
+    gids = {line.get_gid() for ax in fig.axes for line in ax.get_lines()}
+    assert {"dc:u1", "dc:u2", "dc1"} <= gids
+    many = disturbance_cost(P, Pd, [[1.0, 0.0], [0.0, 1.0]], w).plot()
+    assert {"dc:DC d=[1, 0]", "dc:DC d=[0, 1]"} <= {ln.get_gid() for ax in many.axes for ln in ax.get_lines()}
+    with pytest.raises(AnalysisError, match="needs frequencies"):
+        disturbance_cost(P, Pd, [1.0, 1.0]).plot()

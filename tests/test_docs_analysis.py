@@ -50,6 +50,7 @@ ANALYSIS_NAMES = [
     "disturbance_cost",
     "dc_map",
     "uncontrolled_offset",
+    "disturbance_condition_number",
     "niederlinski",
     "recommend_pairing",
     "imc_pi",

@@ -329,3 +329,10 @@ def test_extreme_magnitudes_do_not_overflow(factor: float) -> None:
     A = np.array([[1.0, 2.0], [3.0, -4.0]])
     np.testing.assert_allclose(rga(factor * A), rga(A), rtol=1e-12)
     assert condition_number(factor * A) == pytest.approx(condition_number(A))
+
+
+def test_drga_plot(cases: dict) -> None:
+    P = TransferMatrix.from_case(cases["mystery_process"])
+    fig = drga(P, np.logspace(-2, 1, 40)).plot(pairing={"y1": "u2", "y2": "u1"})
+    gids = {line.get_gid() for ax in fig.axes for line in ax.get_lines()}
+    assert {"drga:y1:u1", "drga:y1:u2", "drga:y2:u1", "drga:y2:u2"} <= gids

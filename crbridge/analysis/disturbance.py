@@ -24,6 +24,7 @@ from crbridge.analysis._inputs import (
     as_plant,
     check_invertible,
     direction_labels,
+    normalised,
     pinv_checked,
     solve_checked,
 )
@@ -36,7 +37,14 @@ from crbridge.errors import (
     close_matches,
 )
 
-__all__ = ["DCMap", "DisturbanceCost", "dc_map", "disturbance_cost", "uncontrolled_offset"]
+__all__ = [
+    "DCMap",
+    "DisturbanceCost",
+    "dc_map",
+    "disturbance_condition_number",
+    "disturbance_cost",
+    "uncontrolled_offset",
+]
 
 
 # ----------------------------------------------------------------------------------- helpers
@@ -185,6 +193,28 @@ class DisturbanceCost:
             df = pd.DataFrame(data.reshape(-1, len(cols)), index=idx, columns=cols)
         df.attrs.update(self.flags, norm=self.norm)
         return df
+
+    def plot(self, **kwargs: Any) -> Any:
+        """DC against frequency via :func:`crbridge.plots.plot_dc_curves` (``plot`` extra).
+
+        One disturbance vector: one curve per MV (``|u_k|``); several: the DC of each direction.
+
+        Parameters
+        ----------
+        **kwargs
+            Passed to :func:`crbridge.plots.plot_dc_curves` (``title``).
+        """
+        from crbridge import plots
+
+        if self.w is None:
+            msg = "plotting the disturbance cost needs frequencies; call disturbance_cost(..., w=...)"
+            raise AnalysisError(msg)
+        if self.single:
+            curves = {mv: np.abs(self.u[:, 0, k]) for k, mv in enumerate(self.mvs)}
+        else:
+            dc = _norm(self.u, self.norm, axis=-1)
+            curves = {f"DC d={lab}": dc[:, j] for j, lab in enumerate(direction_labels(self.directions))}
+        return plots.plot_dc_curves(self.w, curves, time_unit=self.time_unit, **kwargs)
 
     def __repr__(self) -> str:
         return f"DisturbanceCost(norm={self.norm})\n{self.to_pandas().to_string()}"
@@ -514,3 +544,71 @@ def uncontrolled_offset(
             return pd.Series(Y0[0], index=names, name=labels[0]) if plant.labelled else Y0[0]
         return frame(Y0, labels, names, plant.labelled)
     return FrequencyResult(Y, plant.w, labels, names, "uncontrolled offset", plant.time_unit, "d", "output")
+
+
+def disturbance_condition_number(
+    P: Any,
+    Pd: Any,
+    d: Any = None,
+    w: Any = None,
+    *,
+    outputs: Any = None,
+    cond_limit: float = COND_LIMIT,
+) -> Any:
+    """Disturbance condition number ``gamma_d = sigma_max(P) ||P^-1 g_d||_2 / ||g_d||_2`` with
+    ``g_d = Pd d`` (METHODS.md section 7; Skogestad & Morari 1987).
+
+    It lies between 1 (the disturbance enters in the plant's "easy" output direction) and the
+    condition number of ``P`` (the hardest direction). Scale-dependent: use the scaled plant.
+
+    Parameters
+    ----------
+    P, Pd
+        Plant and disturbance model (gains, DataFrames, FrequencyModels or stacks); ``P`` square.
+    d
+        One disturbance vector, rows of vectors, a dict, or ``None`` (each disturbance alone).
+    w
+        Frequencies, rad/time unit; ``None`` for steady state.
+    outputs
+        Controlled outputs when ``P`` has more outputs than inputs.
+    cond_limit
+        Largest accepted condition number of ``P``.
+
+    Returns
+    -------
+    float, numpy.ndarray or pandas.DataFrame
+        Steady state: a float (one ``d``), or an array / Series over the directions. With ``w``: an
+        array ``(nw,)`` or ``(nw, ndir)``, or a DataFrame (index ``w``, columns directions) when
+        labels came in.
+    """
+    plant, dist = _pair(P, Pd, w)
+    if outputs is not None:
+        rows = _output_rows(outputs, plant, "outputs")
+        plant, dist = plant.rows(rows), dist.rows(rows)
+    if plant.shape[0] != plant.shape[1]:
+        msg = (
+            f"the disturbance condition number needs a square P; it is {plant.shape[0]}x{plant.shape[1]}. "
+            "Choose the controlled outputs (outputs=[...])"
+        )
+        raise NonSquareError(msg, matrix="P", shape=plant.shape)
+    D, single = as_directions(d, dist.inputs)
+    G = dist.values @ D.T  # (nw, ny, ndir)
+    X = solve_checked(plant.values, G, plant, cond_limit)  # P^-1 g_d
+    scale = np.max(np.abs(plant.values), axis=(1, 2))
+    smax = np.linalg.svd(normalised(plant.values), compute_uv=False)[:, 0] * scale
+    gnorm = np.linalg.norm(G, axis=1)
+    if np.any(gnorm == 0):
+        j = int(np.argwhere(gnorm == 0)[0][1])
+        msg = f"disturbance direction {direction_labels(D)[j]} has no effect on the outputs (Pd d = 0)"
+        raise AnalysisError(msg, key="d")
+    gamma = smax[:, None] * np.linalg.norm(X, axis=1) / gnorm  # (nw, ndir)
+    labels = direction_labels(D)
+    if plant.steady:
+        if single:
+            return float(gamma[0, 0])
+        return pd.Series(gamma[0], index=labels, name="gamma_d") if plant.labelled else gamma[0]
+    if single:
+        return gamma[:, 0]
+    if plant.labelled:
+        return pd.DataFrame(gamma, index=pd.Index(plant.w, name=f"w (rad/{plant.time_unit})"), columns=labels)
+    return gamma
