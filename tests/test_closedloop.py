@@ -225,3 +225,32 @@ def test_to_pandas_layout_and_step_time() -> None:
     assert df[("sp", "y")].loc[:4.5].eq(0).all()
     assert df[("sp", "y")].loc[5.0:].eq(1).all()
     assert df[("u", "u")].loc[:4.5].eq(0).all()
+
+
+def test_closed_loop_with_fractional_delay_vs_fine_euler() -> None:
+    # independent reference: explicit Euler on a fine grid with the delay an exact multiple of it,
+    # PI evaluated continuously; the simulator uses a coarse step that does not divide the delay
+    k, tau, theta, Kc, ti = 1.5, 6.0, 1.37, 1.2, 6.0
+    ctrl = DecentralizedPI((PILoop("y", "u", Kc, ti),))
+    dt = 0.03  # theta / dt = 45.67: a fractional delay
+    res = simulate_linear(fopdt(k, tau, theta), ctrl, Scenario(setpoints={"y": 1.0}, t_end=40.0), dt=dt)
+    h = 2e-4
+    n = round(40.0 / h)
+    lag = round(theta / h)
+    u = np.zeros(n + 1)
+    x = 0.0
+    z = 0.0
+    ys = np.empty(n + 1)
+    for i in range(n + 1):
+        ys[i] = x
+        e = 1.0 - x
+        u[i] = Kc * (e + z / ti)
+        z += h * e
+        ud = u[i - lag] if i >= lag else 0.0
+        x += h * (k * ud - x) / tau
+    t_ref = np.arange(n + 1) * h
+    y_ref = np.interp(res.time, t_ref, ys)
+    assert np.max(np.abs(res.y[:, 0] - y_ref)) < 4e-3  # O(dt) from sampling the PI at dt
+    assert np.max(np.abs(res.y[:, 0] - y_ref)) > 0  # not the same computation
+    # the response starts only after the dead time
+    assert np.all(res.y[res.time <= theta, 0] == 0.0)
