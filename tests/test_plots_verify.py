@@ -108,3 +108,35 @@ def test_mismatched_runs_are_refused(shell_runs) -> None:
         plot_closed_loop([shell_runs[0], other])
     with pytest.raises(ValidationError, match="at least one"):
         plot_closed_loop([])
+
+
+def test_real_comparison_plot_with_absolute_limits() -> None:
+    from crbridge_python.adapter import PythonAdapter
+    from crbridge_python.models import PGCSTR
+
+    from crbridge.verify import compare_closed_loop, linearize, tune_decentralized
+
+    with PythonAdapter().open(PGCSTR) as s:
+        P, Pd = linearize(s, ["qw"], ["T_out"], ["F_PO", "T0"])
+        ctrl = tune_decentralized(P, [("T_out", "qw")], lam=1.0, limits={"qw": 5.325})
+        comp = compare_closed_loop(s, P, ctrl, Scenario(disturbances={"F_PO": 9.356}, t_end=10.0), Pd=Pd,
+                                   interval=0.1)
+    fig = comp.plot(absolute=True)
+    try:
+        ax_y, ax_u = fig.get_axes()
+        assert ax_y.get_ylabel() == "T_out"
+        assert ax_u.get_ylabel() == "qw"
+        labels = _labels(ax_u)
+        assert any("python model" in lab for lab in labels)
+        assert any("linear model" in lab for lab in labels)
+        limits = sorted(ln.get_ydata()[0] for ln in ax_u.get_lines() if "limit" in ln.get_label())
+        assert limits == pytest.approx([0.0, 10.65])
+        # absolute values: the temperature starts at its nominal value
+        assert ax_y.get_lines()[0].get_ydata()[0] == pytest.approx(comp.rigorous.nominal["T_out"])
+    finally:
+        plt.close(fig)
+    fig = comp.linear.plot()  # ClosedLoopResult.plot
+    try:
+        assert len(fig.get_axes()) == 2
+    finally:
+        plt.close(fig)
