@@ -310,6 +310,7 @@ def test_ambiguous_bare_output() -> None:
 
 
 # --- docs -----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_docs_dynamics_examples(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     """Every ```python block of docs/dynamics.md runs, in order, in one namespace, from the repo root."""
     root = Path(__file__).resolve().parent.parent
