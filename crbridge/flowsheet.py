@@ -118,9 +118,14 @@ class _Structure:
         n_in, nz = len(in_names), len(self.z_names)
         conn = np.zeros((n_in, nz))
         connected: set[str] = set()
+        seen: set[tuple[str, str]] = set()
         for c in fs.connections:
             src = fs._resolve_output(c.source, what=f"connection source {c.source!r}")
             dst = fs._resolve_input(c.target, what=f"connection target {c.target!r}")
+            if (src, dst) in seen:
+                msg = f"duplicate connection {src!r} -> {dst!r}; give one connection with the total gain"
+                raise FlowsheetError(msg, variable=dst)
+            seen.add((src, dst))
             conn[in_index[dst], z_index[src]] += c.gain
             connected.add(dst)
 

@@ -239,6 +239,9 @@ def test_error_duplicate_names() -> None:
     fs2 = Flowsheet(_two_parts(), [("A.y", "B.y"), ("B.r", "A.r")], mvs=["u"], dvs=["u"], outputs=["y"])
     with pytest.raises(FlowsheetError, match="more than once"):
         fs2.plant()
+    fs3 = Flowsheet(_two_parts(), [("A.y", "B.y"), ("B.r", "A.r"), ("y", "B.y")], mvs=["u"], outputs=["y"])
+    with pytest.raises(FlowsheetError, match=r"duplicate connection 'A\.y' -> 'B\.y'"):
+        fs3.plant()
 
 
 def test_error_connection_to_missing_variable() -> None:
