@@ -281,6 +281,20 @@ _FMI_CAUSALITY = {
 }
 
 
+#: log categories used by fmu_core.c
+LOG_CATEGORIES = {
+    "logStatusError": "errors: calls that return an error status, with the reason",
+    "logCalls": "debug messages (only with debug logging on)",
+}
+
+
+def _log_categories() -> list[str]:
+    out = ["  <LogCategories>"]
+    out += [f"    <Category{_attrs(name=k, description=v)}/>" for k, v in LOG_CATEGORIES.items()]
+    out.append("  </LogCategories>")
+    return out
+
+
 def _default_experiment(spec: ModelSpec) -> str:
     attrs = _attrs(startTime="0.0", stopTime=_fmt(spec.stop_time), stepSize=_fmt(spec.step_size))
     return f"  <DefaultExperiment{attrs}/>"
@@ -324,6 +338,7 @@ def _xml_fmi2(spec: ModelSpec, guid: str) -> str:
         out.append("  <UnitDefinitions>")
         out += [f"    <Unit{_attrs(name=u)}/>" for u in units]
         out.append("  </UnitDefinitions>")
+    out += _log_categories()
     out.append(_default_experiment(spec))
     out.append("  <ModelVariables>")
     index_of: dict[str, int] = {}
@@ -418,6 +433,7 @@ def _xml_fmi3(spec: ModelSpec, guid: str) -> str:
         out.append("  <UnitDefinitions>")
         out += [f"    <Unit{_attrs(name=u)}/>" for u in units]
         out.append("  </UnitDefinitions>")
+    out += _log_categories()
     out.append(_default_experiment(spec))
     out.append("  <ModelVariables>")
     by_name = dict(layout)
