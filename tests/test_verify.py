@@ -256,11 +256,13 @@ def _pg_controller(cases, P: TransferMatrix) -> DecentralizedPI:
     return tune_decentralized(P, [("T_out", "qw")], lam=1.0, limits={"qw": qw})
 
 
-@pytest.fixture(scope="module")
-def pg_fmu_cs(pg_cstr_fmu2, tmp_path_factory):
+@pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
+def pg_fmu_cs(request, build_project_fmu, tmp_path_factory):
+    """The PG CSTR FMU opened for Co-Simulation (FMI 2.0 and 3.0)."""
     from crbridge_fmu.adapter import FMUAdapter
 
-    s = FMUAdapter().open(pg_cstr_fmu2, interface="cs", extract_dir=str(tmp_path_factory.mktemp("pgx")))
+    fmu = build_project_fmu("pg_cstr", request.param)
+    s = FMUAdapter().open(fmu, interface="cs", extract_dir=str(tmp_path_factory.mktemp("pgx")))
     yield s
     s.close()
 
