@@ -237,3 +237,24 @@ def test_repr_and_pandas(cases: dict) -> None:
     table = P.to_pandas()
     assert table.loc["y1", "u1"].startswith("4.05")
     assert P.delays().loc["y2", "u2"] == 14
+
+
+def test_pg_cstr_state_scaling_is_a_similarity(cases: dict) -> None:
+    ex = cases["pg_cstr"]["expected"]
+    sc = cases["pg_cstr"]["scaling"]
+    Sx, Su = np.diag(sc["Sx"]), np.diag(sc["Su"])
+    A, Bu = np.array(ex["A_per_min"]), np.array(ex["Bu_per_min"])
+    As_pub = np.array(ex["A_scaled"])
+    # A_s = Sx^-1 A Sx keeps the diagonal and the product a12 a21 (hence the poles); the published
+    # unscaled off-diagonal entries are rounded to 3 figures, so compare the invariants
+    As = np.linalg.solve(Sx, A @ Sx)
+    np.testing.assert_allclose(np.diag(As), np.diag(As_pub), rtol=1e-12)
+    assert As[0, 1] * As[1, 0] == pytest.approx(As_pub[0, 1] * As_pub[1, 0], rel=5e-3)
+    assert np.linalg.det(As) == pytest.approx(np.linalg.det(As_pub), rel=2e-2)
+    # the transfer function does not change under the state scaling (exact)
+    C = np.array([[0.0, 1.0 / sc["Sx"][1]]])  # y = T / T*
+    unscaled = TransferMatrix.from_state_space(A, Bu @ Su, C)
+    scaled = TransferMatrix.from_state_space(As, np.linalg.solve(Sx, Bu @ Su), [[0.0, 1.0]])
+    s = np.array([0.0, 0.1j, 1j, 10j])
+    np.testing.assert_allclose(unscaled.evaluate(s), scaled.evaluate(s), rtol=1e-10)
+    np.testing.assert_allclose(unscaled["y1", "u1"].tf()[1], scaled["y1", "u1"].tf()[1], rtol=1e-10)
