@@ -210,20 +210,30 @@ class _Structure:
         return out
 
     def _solve_checked(self, m: np.ndarray, rhs: np.ndarray, s: np.ndarray) -> np.ndarray:
+        # Equilibrate rows then columns (M = R^-1 M2 C^-1) so that unit choices (kcal vs kmol) do not
+        # masquerade as singularity; singularity itself is invariant under this diagonal scaling.
+        with np.errstate(divide="ignore"):
+            r = 1.0 / np.abs(m).max(axis=2, keepdims=True)
+            r[~np.isfinite(r)] = 1.0
+            m1 = m * r
+            c = 1.0 / np.abs(m1).max(axis=1, keepdims=True)
+            c[~np.isfinite(c)] = 1.0
+        m2 = m1 * c
         bad: np.ndarray
         try:
-            inv = np.linalg.inv(m)
+            inv = np.linalg.inv(m2)
         except np.linalg.LinAlgError:
             inv = None
         if inv is not None:
-            norm_m = np.abs(m).sum(axis=1).max(axis=1)
+            norm_m = np.abs(m2).sum(axis=1).max(axis=1)
             norm_inv = np.abs(inv).sum(axis=1).max(axis=1)
             cond = norm_m * norm_inv
             bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
             if not np.any(bad):
-                return inv @ rhs
+                # M^-1 = C M2^-1 R
+                return (np.swapaxes(c, 1, 2) * inv) @ (r * rhs)
         else:
-            cond = np.array([np.linalg.cond(mk, 1) if np.all(np.isfinite(mk)) else np.inf for mk in m])
+            cond = np.array([np.linalg.cond(mk, 1) if np.all(np.isfinite(mk)) else np.inf for mk in m2])
             bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
         k = int(np.flatnonzero(bad)[0])
         sk = complex(s[k])
