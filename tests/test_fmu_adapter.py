@@ -523,3 +523,43 @@ def test_closed_session_refuses_calls(adapter: FMUAdapter, pg_cstr_fmu2: Path, e
 def test_holdups_string_other_than_bundled_is_refused(pg_cstr_fmu2: Path, extract_dir: str) -> None:
     with pytest.raises(ValidationError, match="only 'bundled'"):
         FMUAdapter().open(pg_cstr_fmu2, extract_dir=extract_dir, holdups="auto")
+
+
+# --- docs/fmu-adapter.md ---
+DOC = Path(__file__).resolve().parents[1] / "docs" / "fmu-adapter.md"
+
+
+def _doc_blocks() -> list[str]:
+    import re
+
+    return re.findall(r"```python\n(.*?)```", DOC.read_text(encoding="utf-8"), flags=re.S)
+
+
+@pytest.mark.slow
+def test_docs_page_examples_run(fmu_cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("CRBRIDGE_FMU_CACHE", str(fmu_cache))  # the session's build cache
+    monkeypatch.setenv("CRBRIDGE_FMU_EXTRACT_DIR", str(tmp_path / "extract"))
+    blocks = _doc_blocks()
+    assert len(blocks) >= 9
+    ns: dict[str, Any] = {"__name__": "docs_fmu_adapter"}
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"{DOC.name}[block {i}]", "exec"), ns)
+    assert ns["info"].method == "hybr"
+    assert ns["cs_info"].method == "lineout"
+    assert ns["T_big"] > ns["nominal"]["T_out"]  # a bigger reactor converts more and runs hotter
+    assert ns["K"][0, 0] == pytest.approx(ns["result"].P.loc["T_out", "qw"], rel=1e-9)
+    assert [c.method for c in ns["result"].columns] == ["exact"] * 3
+    assert ns["result"].holdups["reactor"].volume_m3 == pytest.approx(1.135)
+    assert ns["reactor"].flow_m3_per_min == pytest.approx((2.556 + 5.325) / 60)
+    np.testing.assert_allclose(ns["cs_result"].P.to_numpy(), ns["result"].P.to_numpy(), rtol=1e-3)
+    np.testing.assert_allclose(ns["fd"].P.to_numpy(), ns["result"].P.to_numpy(), rtol=1e-4)
+    assert ns["T_5min"] < ns["nominal"]["T_out"]
+    assert list((tmp_path / "extract").iterdir())  # extraction went where the variable says
+
+
+def test_docs_option_table_lists_every_option() -> None:
+    from crbridge_fmu.options import FMUOptions
+
+    text = DOC.read_text(encoding="utf-8")
+    for name in FMUOptions.model_fields:
+        assert f"`{name}`" in text, name

@@ -48,8 +48,8 @@ class FMUFolder:
 
 
 def default_cache_dir() -> Path:
-    """Folder under which FMUs are extracted: ``$CRBRIDGE_FMU_CACHE`` or ``<tmp>/crbridge-fmu-<user>``."""
-    env = os.environ.get("CRBRIDGE_FMU_CACHE")
+    """Folder under which FMUs are extracted: ``$CRBRIDGE_FMU_EXTRACT_DIR`` or ``<tmp>/crbridge-fmu-<user>``."""
+    env = os.environ.get("CRBRIDGE_FMU_EXTRACT_DIR")
     if env:
         return Path(env)
     user = str(os.getuid()) if hasattr(os, "getuid") else os.environ.get("USERNAME", "user")

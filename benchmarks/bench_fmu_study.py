@@ -1,0 +1,197 @@
+"""Benchmark: the perturbation study on the 20-tray column FMU by four routes, side by side.
+
+The study: MVs L, V (allowed changes 2.0, 2.5 kmol/min), DVs F, zF (0.2 kmol/min, 0.05), CVs xD_out,
+xB_out (docs/models.md section 3), gains P(0), Pd(0) by central differences (METHODS.md section 4).
+
+* ``(a) fresh simulate_fmu`` - the baseline: every run (the nominal and each +/- step) is a fresh
+  ``fmpy.simulate_fmu`` Co-Simulation line-out (extract, instantiate, initialise from the FMU's start
+  values, simulate a fixed horizon, read the final outputs). It makes the same runs as route (c)
+  (the engine's step control: the same input values in the same order), so the four routes
+  compute the same study.
+* ``(b) CS + state restore``  - ``crbridge.run_study`` on one Co-Simulation session: nominal line-out
+  once, each perturbed line-out from the restored nominal FMU state (get/set FMU state), step control.
+* ``(c) ME Newton``           - the same on a Model Exchange session: hybrid Newton on the state
+  derivatives with the FMU's directional-derivative Jacobian, warm-started from the restored state.
+* ``(d) directional derivs``  - exact gains K = D - C A^-1 B from directional derivatives at the
+  nominal steady state (no perturbed solves).
+
+Reported per route: wall time per study (median of ``--repeat``), ratio to (a), FMI calls per study,
+solves, and the largest relative gain difference from route (d). CPU time is reported too because
+the wall time suffers when the machine is shared. Target (issue 5): the best route is
+at least 50x faster than (a).
+
+Run: ``python benchmarks/bench_fmu_study.py [--fmi-version 2] [--repeat 3] [--horizon 4000]``.
+The FMU is built into a temporary cache with ``crbridge_fmus.build.build_fmu``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import crbridge
+from crbridge.study import Study
+
+INPUTS = {"L": 2.0, "V": 2.5, "F": 0.2, "zF": 0.05}  # allowed changes
+OUTPUTS = ["xD_out", "xB_out"]
+
+
+def study(path: Path, interface: str, method: str) -> Study:
+    return Study.from_dict(
+        {
+            "name": f"column-{interface}-{method}",
+            "model": str(path),
+            "adapter": "fmu",
+            "adapter_options": {"interface": interface},
+            "manipulated": [{"name": n, "allowed_change": INPUTS[n]} for n in ("L", "V")],
+            "disturbances": [{"name": n, "allowed_change": INPUTS[n]} for n in ("F", "zF")],
+            "controlled": OUTPUTS,
+            "gains": {"method": method},
+            "holdups": {"collect": "never"},
+        }
+    )
+
+
+def gains_of(result: Any) -> np.ndarray:
+    return np.hstack([result.P.to_numpy(), result.Pd.to_numpy()])
+
+
+def bench_engine(path: Path, interface: str, method: str, repeat: int, extract: str) -> dict[str, Any]:
+    """Route (b), (c) or (d): run_study on one session opened once (opening is not timed)."""
+    from crbridge.plugins import open_model
+
+    st = study(path, interface, method)
+    times, cpu, calls = [], [], []
+    for i in range(repeat + 1):  # the first round warms up imports and caches (not reported)
+        with open_model(path, adapter="fmu", interface=interface, extract_dir=extract) as session:
+            c0 = session.fmi_calls
+            t0, p0 = time.perf_counter(), time.process_time()
+            res = crbridge.run_study(st, session=session)
+            if i:
+                times.append(time.perf_counter() - t0)
+                cpu.append(time.process_time() - p0)
+                calls.append(session.fmi_calls - c0)
+    return {
+        "seconds": statistics.median(times),
+        "cpu": statistics.median(cpu),
+        "calls": int(statistics.median(calls)),
+        "runs": sum(c.n_runs for c in res.columns),
+        "gains": gains_of(res),
+        "steps": {c.input: c.step for c in res.columns},
+        "attempts": {c.input: [a["values"] for a in c.attempts] for c in res.columns},
+    }
+
+
+def simulate_final(
+    path: Path, start: dict[str, float], horizon: float, step: float, logger: Any = None
+) -> np.ndarray:
+    """One fresh fmpy.simulate_fmu line-out: the outputs at the end of the horizon."""
+    from fmpy import simulate_fmu
+
+    res = simulate_fmu(
+        str(path),
+        fmi_type="CoSimulation",
+        start_values=start,
+        stop_time=horizon,
+        output_interval=step,
+        output=OUTPUTS,
+        fmi_call_logger=logger,
+    )
+    return np.array([res[name][-1] for name in OUTPUTS])
+
+
+def bench_baseline(
+    path: Path, attempts: dict[str, list[list[float]]], horizon: float, step: float, repeat: int
+) -> dict[str, Any]:
+    """Route (a): the nominal and every +/- run of the engine's step control, each a fresh line-out.
+
+    ``attempts`` are the input values route (c) tried, per input, in order (its step control); the
+    gains are the central differences of the last pair, as in the engine.
+    """
+    times, cpu = [], []
+    simulate_final(path, {}, 10.0, step)  # warm-up (imports)
+    n_runs = 1 + sum(2 * len(v) for v in attempts.values())
+    for _ in range(repeat):
+        t0, p0 = time.perf_counter(), time.process_time()
+        simulate_final(path, {}, horizon, step)  # the nominal run (as the engine does)
+        cols = []
+        for name, tries in attempts.items():
+            for up, down in tries:
+                yp = simulate_final(path, {name: up}, horizon, step)
+                ym = simulate_final(path, {name: down}, horizon, step)
+            cols.append((yp - ym) / (up - down))
+        times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - p0)
+    n_calls = [0]
+
+    def count(_msg: str) -> None:
+        n_calls[0] += 1
+
+    simulate_final(path, {}, horizon, step, logger=count)  # FMI calls of one run (not timed)
+    return {
+        "seconds": statistics.median(times),
+        "cpu": statistics.median(cpu),
+        "calls": n_calls[0] * n_runs,
+        "runs": n_runs,
+        "gains": np.column_stack(cols),
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--fmi-version", type=int, default=2, choices=[2, 3])
+    parser.add_argument("--repeat", type=int, default=3, help="repetitions per route (median reported)")
+    parser.add_argument(
+        "--horizon", type=float, default=4000.0, help="line-out horizon of the baseline, min (>= 30 tau)"
+    )
+    args = parser.parse_args(argv)
+
+    from crbridge_fmus.build import build_fmu
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = build_fmu("column", args.fmi_version, cache_dir=Path(tmp) / "build")
+        extract = str(Path(tmp) / "extract")
+        print(f"column FMU, FMI {args.fmi_version}: {path.name}")
+        rows: dict[str, dict[str, Any]] = {}
+        rows["(d) directional derivs"] = bench_engine(path, "me", "exact", args.repeat, extract)
+        rows["(c) ME Newton"] = bench_engine(path, "me", "fd", args.repeat, extract)
+        rows["(b) CS + state restore"] = bench_engine(path, "cs", "fd", args.repeat, extract)
+        steps = rows["(c) ME Newton"]["steps"]
+        attempts = rows["(c) ME Newton"]["attempts"]
+        from crbridge_fmu import FMUAdapter
+
+        with FMUAdapter().open(path, interface="cs", extract_dir=extract) as cs:
+            step = cs.options.lineout_step or cs.model.default_step or 1.0
+        base = bench_baseline(path, attempts, args.horizon, step, 1)
+        rows = {"(a) fresh simulate_fmu": base, **dict(reversed(list(rows.items())))}
+
+    ref = rows["(d) directional derivs"]["gains"]
+    t_a = rows["(a) fresh simulate_fmu"]["seconds"]
+    c_a = rows["(a) fresh simulate_fmu"]["cpu"]
+    print(f"baseline horizon {args.horizon:g} min, communication step {step:g} min; steps {steps}")
+    head = (
+        f"{'route':26s} {'time/study':>12s} {'speed-up':>9s} {'CPU/study':>11s} {'CPU speed-up':>13s} "
+        f"{'FMI calls':>10s} {'solves':>7s} {'gain diff vs (d)':>17s}"
+    )
+    print(head)
+    print("-" * len(head))
+    for name, r in rows.items():
+        diff = float(np.max(np.abs(r["gains"] - ref) / np.abs(ref)))
+        print(
+            f"{name:26s} {r['seconds'] * 1e3:9.1f} ms {t_a / r['seconds']:8.1f}x {r['cpu'] * 1e3:8.1f} ms "
+            f"{c_a / max(r['cpu'], 1e-9):12.1f}x {r['calls']:10d} {r['runs']:7d} {diff:17.2e}"
+        )
+    best = min(rows[k]["seconds"] for k in rows if not k.startswith("(a)"))
+    verdict = "met" if t_a / best >= 50 else "NOT met"
+    print(f"best route is {t_a / best:.0f}x faster than (a) in wall time (target >= 50x: {verdict})")
+    print("gain diff: largest relative difference of the 2x4 gain matrix [P Pd] from route (d)")
+
+
+if __name__ == "__main__":
+    main()
