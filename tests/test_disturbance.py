@@ -168,6 +168,10 @@ def test_dc_map_for_more_disturbances_needs_directions() -> None:
         m.plot()
     one = dc_map(P, TransferMatrix.from_gains(np.ones((2, 1))), w)
     assert one.values.shape == (5, 1, 2)
+    with pytest.raises(ValidationError, match="angles sweep exactly two"):
+        dc_map(P, Pd, w, angles=[0.0, 90.0])
+    with pytest.raises(ValidationError, match="either angles"):
+        dc_map(P, Pd, w, angles=[0.0], directions=D)
 
 
 def test_dc_map_plot(cases: dict) -> None:

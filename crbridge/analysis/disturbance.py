@@ -446,6 +446,9 @@ def dc_map(
             msg = "give either angles (two disturbances) or directions, not both"
             raise ValidationError(msg, key="angles")
         D, _ = as_directions(directions, dist.inputs, "directions")
+    elif angles is not None and nd != 2:
+        msg = f"angles sweep exactly two disturbances; Pd has {nd} ({dist.inputs}): give directions="
+        raise ValidationError(msg, key="angles")
     elif nd == 2:
         ang = np.arange(181.0) if angles is None else np.atleast_1d(np.asarray(angles, dtype=float))
         if ang.ndim != 1 or not np.all(np.isfinite(ang)):
