@@ -352,3 +352,18 @@ def test_qualified_external_input_adds_to_a_connected_input() -> None:
     np.testing.assert_allclose(Pd.freqresp(w)[:, 0, 0], g / (1.0 - g))
     with pytest.raises(FlowsheetError, match="already connected"):
         Flowsheet(_two_parts(), [("A.y", "B.y"), ("B.r", "A.r")], mvs=["u"], dvs=["r"], outputs=["y"]).plant()
+
+
+def test_badly_scaled_units_are_not_mistaken_for_singular() -> None:
+    # duty in kcal/min (1e8 per unit) fed back through a gain of 0.5e-8: loop gain 0.5, fine
+    A = TransferMatrix(
+        [[{"k": 1e8, "tau": [2.0]}, {"k": 1e8, "tau": [2.0]}]], inputs=["u", "r"], outputs=["Q"]
+    )
+    B = TransferMatrix([[{"k": 0.5e-8, "tau": [1.0]}]], inputs=["Q"], outputs=["r"])
+    fs = Flowsheet({"A": A, "B": B}, [("A.Q", "B.Q"), ("B.r", "A.r")], mvs=["u"], outputs=["Q", "r"])
+    P, _ = fs.plant()
+    w = np.logspace(-3, 1, 9)
+    s = 1j * w
+    a, b = 1e8 / (2 * s + 1), 0.5e-8 / (s + 1)
+    np.testing.assert_allclose(P.freqresp(w)[:, 0, 0], a / (1 - a * b), rtol=1e-12)
+    np.testing.assert_allclose(P.freqresp(w)[:, 1, 0], b * a / (1 - a * b), rtol=1e-12)
