@@ -48,7 +48,7 @@ class FMUFolder:
 
 
 def default_cache_dir() -> Path:
-    """Folder under which FMUs are extracted: ``$CRBRIDGE_FMU_EXTRACT_DIR`` or ``<tmp>/crbridge-fmu-<user>``."""
+    """Extraction folder: ``$CRBRIDGE_FMU_EXTRACT_DIR``, else ``<tmp>/crbridge-fmu-<user>``."""
     env = os.environ.get("CRBRIDGE_FMU_EXTRACT_DIR")
     if env:
         return Path(env)
