@@ -25,7 +25,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NoReturn
 
 import numpy as np
 
@@ -48,7 +48,7 @@ __all__ = [
 API_VERSION: int = 1
 
 
-class Causality(str, enum.Enum):
+class Causality(enum.StrEnum):
     """Role of a model variable (FMI-like)."""
 
     INPUT = "input"
@@ -217,6 +217,24 @@ class Session:
     #: Time unit of the model's dynamics (``"min"``, ``"h"``, ``"s"``).
     time_unit: str = "min"
 
+    @property
+    def capabilities(self) -> Capabilities:
+        """What *this* session can do.
+
+        Defaults to the adapter's declared :attr:`Adapter.capabilities` (the maximum); a session may
+        narrow it by assigning ``self.capabilities = Capabilities(...)`` (an FMU without directional
+        derivatives, a Co-Simulation FMU, whose derivatives are no steady-state gains). crbridge
+        always asks the session, never the adapter class, before using an optional capability.
+        """
+        own = self.__dict__.get("_capabilities")
+        if own is not None:
+            return own
+        return getattr(getattr(self, "adapter", None), "capabilities", None) or Capabilities()
+
+    @capabilities.setter
+    def capabilities(self, value: Capabilities) -> None:
+        self.__dict__["_capabilities"] = value
+
     # --- required ---------------------------------------------------------------------------
     def variables(self) -> list[Variable]:
         """Return every variable of the model (inputs, outputs, parameters, states, locals)."""
@@ -272,31 +290,31 @@ class Session:
         Values are :mod:`crbridge.holdups` objects (``ColumnHoldup``, ``ExchangerHoldup``,
         ``VesselHoldup``). Requires ``capabilities.holdups``.
         """
-        raise self._missing("holdups")
+        self._unsupported("holdups")
 
     def snapshot(self) -> Any:
         """Return an opaque, picklable snapshot of the converged state. Requires ``snapshot``."""
-        raise self._missing("snapshot")
+        self._unsupported("snapshot")
 
     def restore(self, snap: Any) -> None:
         """Restore a snapshot taken by :meth:`snapshot` (inputs included). Requires ``snapshot``."""
-        raise self._missing("snapshot")
+        self._unsupported("snapshot")
 
     def jacobian(self, inputs: Sequence[str], outputs: Sequence[str]) -> Jacobian:
         """Exact linearisation at the current steady state. Requires ``jacobian``."""
-        raise self._missing("jacobian")
+        self._unsupported("jacobian")
 
     def start_dynamic(self, t0: float = 0.0) -> None:
         """Begin a dynamic run from the current (steady) state at time ``t0``. Requires ``dynamic``."""
-        raise self._missing("dynamic")
+        self._unsupported("dynamic")
 
     def advance(self, t_end: float) -> None:
         """Integrate (or co-simulate) from the current time to ``t_end``. Requires ``dynamic``."""
-        raise self._missing("dynamic")
+        self._unsupported("dynamic")
 
     def reopen_spec(self) -> ReopenSpec:
         """A picklable recipe to open this model again in a worker. Requires ``reopen``."""
-        raise self._missing("reopen")
+        self._unsupported("reopen")
 
     # --- helpers --------------------------------------------------------------------------------
     def variable(self, name: str) -> Variable:
@@ -318,6 +336,9 @@ class Session:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _unsupported(self, capability: str) -> NoReturn:
+        raise self._missing(capability)
 
     def _missing(self, capability: str) -> CapabilityError:
         adapter = getattr(getattr(self, "adapter", None), "name", type(self).__name__)
@@ -350,7 +371,7 @@ class Adapter:
     @classmethod
     def can_open(cls, ref: Any) -> bool:
         """Whether this adapter can open ``ref``. Default: a path whose suffix is in :attr:`suffixes`."""
-        if not cls.suffixes or not isinstance(ref, (str, bytes)) and not hasattr(ref, "__fspath__"):
+        if not cls.suffixes or (not isinstance(ref, (str, bytes)) and not hasattr(ref, "__fspath__")):
             return False
         text = str(ref if not isinstance(ref, bytes) else ref.decode(errors="replace")).lower()
         return text.endswith(tuple(s.lower() for s in cls.suffixes))
