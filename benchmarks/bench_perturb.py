@@ -46,17 +46,23 @@ def make_study(qw: float, method: str) -> Study:
     )
 
 
+RUN_SECONDS: dict[str, float] = {"fd": 0.0, "exact": 0.0}
+
+
 def bench_engine(qws: np.ndarray, method: str) -> tuple[float, float, np.ndarray]:
     studies = [make_study(q, method) for q in qws]  # validation is not part of the timing
     gains = np.empty((len(qws), 3))
     evals = 0
+    run_s = 0.0
     with open_model("pg_cstr", adapter="python") as session:
         t0 = time.perf_counter()
         for i, st in enumerate(studies):
             r = run_study(st, session=session)
             gains[i] = [c.gain[0] * c.allowed_change for c in r.columns]
             evals += r.provenance["model_evaluations"]
+            run_s += r.provenance["run_seconds"]
         dt = time.perf_counter() - t0
+    RUN_SECONDS[method] = run_s / len(qws)
     return dt / len(qws), evals / len(qws), gains
 
 
@@ -117,6 +123,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         evals = float(np.mean([r[1] for r in res[key]]))
         return float(np.median(times)), evals, np.vstack([r[2] for r in res[key]])
 
+    RUN_SECONDS["fd"] = 0.0
+    bench_engine(qws, "fd")  # once more, whole sweep, for the share of time spent in perturbed runs
+    share = RUN_SECONDS["fd"]
     t_fd, e_fd, g_fd = summary("fd")
     t_ex, e_ex, g_ex = summary("exact")
     t_nv, e_nv, g_nv = summary("naive")
@@ -139,6 +148,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     dev_fd = float(np.max(np.abs(g_fd - g_nv) / np.abs(g_nv)))
     dev_ex = float(np.max(np.abs(g_fd - g_ex) / np.abs(g_ex)))
     print(f"max relative gain difference: engine vs naive {dev_fd:.2e}, engine fd vs exact {dev_ex:.2e}")
+    print(
+        f"engine: {share * 1e3:.3f} ms/study inside the perturbed runs (restore + set + solve + read); the rest "
+        "is the nominal solve, step control and result assembly"
+    )
     print(f"target < 5 ms/study (engine, fd): {'met' if t_fd < 5e-3 else 'NOT met'}")
     return {
         "engine_ms": t_fd * 1e3,

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from crbridge.adapter import Capabilities, Causality, Jacobian, Session
+from crbridge.adapter import Capabilities, Causality, Jacobian, Session, Variable
 from crbridge.errors import (
     CapabilityError,
     ConvergenceError,
@@ -97,9 +97,15 @@ def _prepare(
 ) -> _Context:
     """Check the variables against the model, set and solve the nominal point."""
     where = f" of part {label!r}" if label else ""
+    table = {v.name: v for v in session.variables()}
+
+    def lookup(name: str) -> Variable:
+        var = table.get(name)
+        return var if var is not None else session.variable(name)  # UnknownVariableError, close matches
+
     found = {}
     for spec, _kind in inputs:
-        var = session.variable(spec.name)  # UnknownVariableError with close matches
+        var = lookup(spec.name)
         if var.causality not in (Causality.INPUT, Causality.PARAMETER):
             msg = (
                 f"input {spec.name!r}{where} is a {var.causality.value} of the model; "
@@ -116,7 +122,7 @@ def _prepare(
             raise ValidationError(msg, key=spec.name, value="fixed parameter", expected="tunable parameter")
         found[spec.name] = var
     for out in outputs:
-        var = session.variable(out.name)
+        var = lookup(out.name)
         if var.causality in (Causality.INPUT, Causality.PARAMETER):
             msg = (
                 f"controlled output {out.name!r}{where} is a {var.causality.value} of the model; expected an "
@@ -224,6 +230,7 @@ def control_steps(
         outs = yield [u0 + delta, u0 - delta]
         diag.n_runs += 2
         diag.n_evaluations += sum(o.n_evaluations for o in outs)
+        diag.run_seconds += sum(o.seconds for o in outs)
         bad = [o for o in outs if not o.converged]
         attempt: dict[str, Any] = {
             "relative_step": delta / ref,
@@ -731,6 +738,7 @@ def _assemble(
         "wall_time_s": time.perf_counter() - t0,
         "model_evaluations": int(n_eval),
         "runs": int(sum(c.n_runs for c in cols)),
+        "run_seconds": float(sum(c.run_seconds for c in cols)),
         "executor": type(executor).__name__ if executor is not None else "in-process",
         "snapshot": ctx.snapshot is not None,
         "holdups_note": holdup_note,

@@ -84,6 +84,8 @@ class ColumnDiagnostics:
         max_i |g+_i − g−_i| / (½(|g+_i| + |g−_i|)) over the outputs above the precision floor.
     n_runs, n_evaluations
         Solves and model evaluations spent on this column.
+    run_seconds
+        Wall time of its runs (restore + set + solve + read), s.
     attempts
         Every step tried: ``relative_step``, ``step``, ``values``, ``ok``, ``asymmetry``, ``message``.
     cross_check
@@ -106,6 +108,7 @@ class ColumnDiagnostics:
     asymmetry: float = float("nan")
     n_runs: int = 0
     n_evaluations: int = 0
+    run_seconds: float = 0.0
     attempts: list[dict[str, Any]] = field(default_factory=list)
     cross_check: float | None = None
     message: str = ""
@@ -118,7 +121,7 @@ class ColumnDiagnostics:
     def from_dict(cls, d: dict[str, Any]) -> ColumnDiagnostics:
         """Inverse of :meth:`to_dict`."""
         d = dict(d)
-        for key in ("nominal", "allowed_change", "step", "relative_step", "asymmetry"):
+        for key in ("nominal", "allowed_change", "step", "relative_step", "asymmetry", "run_seconds"):
             d[key] = _dec_float(d.get(key))
         for key in ("gain", "gain_plus", "gain_minus"):
             d[key] = _dec_list(d.get(key))
