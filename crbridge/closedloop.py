@@ -465,8 +465,13 @@ class LinearPlantSimulator:
 
 
 def default_step(P: Any, Pd: Any | None = None, t_end: float | None = None) -> float:
-    """Pick a simulation step: a twentieth of the fastest time constant (poles of the rational parts),
-    a tenth of the smallest non-zero dead time, and at most ``t_end / 2000`` (plant time unit)."""
+    """Pick a simulation step (plant time unit).
+
+    A twentieth of the fastest time constant (poles of the rational parts), a tenth of the smallest
+    non-zero dead time, and at most ``t_end / 2000``; but never below ``t_end / 20000`` (at most
+    20 000 steps). The discretisation is exact for any step, so the step only sets how finely the
+    PI law is sampled; very fast poles (e.g. of a stiff state-space model) need not be resolved.
+    """
     cands: list[float] = []
     for model in (P, Pd):
         if model is None:
@@ -486,7 +491,8 @@ def default_step(P: Any, Pd: Any | None = None, t_end: float | None = None) -> f
                     cands.append(th / 10.0)
     if t_end is not None:
         cands.append(t_end / 2000.0)
-    return min(cands) if cands else 0.1 if t_end is None else t_end / 2000.0
+        return max(min(cands), t_end / 20000.0)
+    return min(cands) if cands else 0.1
 
 
 def step_response(P: Any, t: np.ndarray | float, *, input: str | None = None,

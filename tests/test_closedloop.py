@@ -212,6 +212,9 @@ def test_default_step_resolves_fastest_dynamics() -> None:
     P = TransferMatrix([[Element(k=1.0, tau=(2.0,), theta=3.0)]])
     assert default_step(P) == pytest.approx(0.1)
     assert default_step(P, t_end=100.0) == pytest.approx(0.05)
+    stiff = TransferMatrix([[Element(k=1.0, tau=(2.0, 1e-4))]])
+    assert default_step(stiff) == pytest.approx(5e-6)
+    assert default_step(stiff, t_end=100.0) == pytest.approx(100.0 / 20000)  # at most 20 000 steps
 
 
 def test_to_pandas_layout_and_step_time() -> None:
