@@ -424,3 +424,29 @@ def test_options_model_is_documented():
         assert s.get_values(["qw", "T"]) == {"qw": 6.5, "T": 70.0}
     with pytest.raises(ValidationError, match="initial_state has 3 values"):
         PythonAdapter().open(PGCSTR, initial_state=[1, 2, 3])
+
+
+class CubicJac(Cubic):
+    """Cubic with an analytic Jacobian: the default chain starts with Newton."""
+
+    def jac_f(self, x, u):
+        return np.array([[-(3 * x[0] ** 2 - 2)]]), np.array([[-1.0]])
+
+
+def test_newton_fast_path_and_its_fallbacks():
+    with PythonAdapter().open(PGCSTR) as s:
+        assert s._methods == ("newton", "hybr", "lm", "integrate")
+        s.solve()
+        s.set_values({"qw": 5.4})
+        info = s.solve()
+        assert info.converged
+        assert info.method == "newton"
+        assert info.n_evaluations < 15
+    with PythonAdapter().open(CubicJac) as s:
+        info = s.solve()  # Newton, hybr and lm all stall at the local minimum of |f| near x = 0.816
+        assert info.converged
+        assert info.method == "integrate"
+    with PythonAdapter().open(CubicJac, methods=("newton",)) as s:
+        info = s.solve()
+        assert not info.converged
+        assert "line search failed" in info.message or "singular" in info.message

@@ -11,7 +11,8 @@ exactly like a third-party adapter. A model reference is
 Options are validated by :class:`PythonOptions` (``parameters={"V": 1.2}``, ``ftol``,
 ``methods``...). The steady state is found with :func:`scipy.optimize.root`, warm-started from
 the last converged state; when a method fails the next one is tried (default ``"hybr"``, ``"lm"``,
-then, for ODE models, time integration towards the steady state followed by ``"hybr"``).
+then, for ODE models, time integration towards the steady state followed by ``"hybr"``; models
+with an analytic Jacobian start with a damped Newton iteration).
 METHODS.md sections 3 and 4.
 
 The hot path (``set_array`` / ``solve`` / ``get_array``) uses precomputed name -> index plans and
@@ -69,7 +70,7 @@ BUNDLED_MODELS: dict[str, str] = {
 }
 
 _REF_RE = re.compile(r"^[A-Za-z_][\w.]*:[A-Za-z_][\w.]*$")
-_METHODS = ("hybr", "lm", "krylov", "df-sane", "broyden1", "integrate")
+_METHODS = ("newton", "hybr", "lm", "krylov", "df-sane", "broyden1", "integrate")
 
 # kinds of variables in the name index
 _INPUT, _STATE, _OUTPUT, _PARAM = 0, 1, 2, 3
@@ -87,11 +88,12 @@ class PythonOptions(BaseModel):
     initial_state
         Initial guess of the states / unknowns (list in declaration order or mapping by name).
     methods
-        Solver sequence; each is tried when the previous one fails. Names of
-        :func:`scipy.optimize.root` methods (``"hybr"``, ``"lm"``, ``"krylov"``, ``"df-sane"``,
-        ``"broyden1"``) or ``"integrate"`` (ODE models: integrate towards the steady state, then
-        ``"hybr"``). Default ``("hybr", "lm", "integrate")`` for ODE models, ``("hybr", "lm")``
-        otherwise.
+        Solver sequence; each is tried from the best point so far when the previous one fails.
+        ``"newton"`` (damped Newton, no scipy overhead: the fast path for models with an analytic
+        ``jac_f``), names of :func:`scipy.optimize.root` methods (``"hybr"``, ``"lm"``,
+        ``"krylov"``, ``"df-sane"``, ``"broyden1"``) or ``"integrate"`` (ODE models: integrate
+        towards the steady state, then ``"hybr"``). Default: ``("newton", "hybr", "lm")`` when the
+        model gives ``jac_f``, else ``("hybr", "lm")``; ODE models append ``"integrate"``.
     ftol
         Convergence test: infinity norm of the steady-state residual ``f`` (model units per time
         unit) must not exceed it.
@@ -322,10 +324,9 @@ class PythonSession(Session):
         self._has_jh = self._form == "explicit" and cls.jac_h is not ExplicitModel.jac_h
         if options.methods is not None:
             self._methods = options.methods
-        elif self._form == "ode":
-            self._methods = ("hybr", "lm", "integrate")
         else:
-            self._methods = ("hybr", "lm")
+            first = ("newton", "hybr", "lm") if self._has_jf else ("hybr", "lm")
+            self._methods = (*first, "integrate") if self._form == "ode" else first
         if "integrate" in self._methods and self._form != "ode":
             msg = f"method 'integrate' needs an ODE model; {cls.__name__} is a {self._form} model"
             raise ValidationError(msg, key="methods", value=self._methods)
@@ -593,8 +594,7 @@ class PythonSession(Session):
         message = ""
         iterations = 0
         try:
-            with np.errstate(all="ignore"), warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
+            with np.errstate(all="ignore"):
                 try:
                     f0 = np.asarray(model.f(x0, u), dtype=float)
                 except Exception as exc:
@@ -617,27 +617,29 @@ class PythonSession(Session):
                 if best_norm <= ftol:
                     method, message = "warm-start", "starting point already satisfies ftol"
                 else:
-                    for method in self._methods:
-                        try:
-                            if method == "integrate":
-                                xs, its, message = self._integrate_to_steady(fun, jac, best_x, deadline)
-                            else:
-                                xs, its, message = self._root(fun, jac, best_x, method)
-                        except _Diverged as exc:
-                            message = str(exc)
-                            continue
-                        except _Timeout:
-                            raise
-                        except Exception as exc:
-                            raise self._model_error(exc, "the residuals") from exc
-                        iterations += its
-                        fx = np.asarray(model.f(xs, u), dtype=float)
-                        n_eval += 1
-                        norm = float(np.max(np.abs(fx))) if np.all(np.isfinite(fx)) else math.inf
-                        if norm < best_norm and np.all(np.isfinite(xs)):
-                            best_x, best_norm = xs, norm
-                        if best_norm <= ftol:
-                            break
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore", RuntimeWarning)  # scipy: "not making good progress"
+                        for method in self._methods:
+                            try:
+                                if method == "integrate":
+                                    xs, its, message = self._integrate_to_steady(fun, jac, best_x, deadline)
+                                else:
+                                    xs, its, message = self._root(fun, jac, best_x, method)
+                            except _Diverged as exc:
+                                message = str(exc)
+                                continue
+                            except _Timeout:
+                                raise
+                            except Exception as exc:
+                                raise self._model_error(exc, "the residuals") from exc
+                            iterations += its
+                            fx = np.asarray(model.f(xs, u), dtype=float)
+                            n_eval += 1
+                            norm = float(np.max(np.abs(fx))) if np.all(np.isfinite(fx)) else math.inf
+                            if norm < best_norm and np.all(np.isfinite(xs)):
+                                best_x, best_norm = xs, norm
+                            if best_norm <= ftol:
+                                break
         except _Timeout:
             msg = (
                 f"solve of {type(model).__name__} exceeded its timeout of "
@@ -692,6 +694,8 @@ class PythonSession(Session):
         x0: np.ndarray,
         method: str,
     ) -> tuple[np.ndarray, int, str]:
+        if method == "newton":
+            return self._newton(fun, jac, x0)
         from scipy.optimize import root
 
         opts: dict[str, Any]
@@ -704,6 +708,46 @@ class PythonSession(Session):
         use_jac = jac if method in ("hybr", "lm") else None
         sol = root(fun, x0, jac=use_jac, method=method, options=opts)
         return np.asarray(sol.x, dtype=float), int(getattr(sol, "nit", 0) or 0), str(sol.message)
+
+    def _newton(
+        self,
+        fun: Callable[[np.ndarray], np.ndarray],
+        jac: Callable[[np.ndarray], np.ndarray] | None,
+        x0: np.ndarray,
+    ) -> tuple[np.ndarray, int, str]:
+        """Damped Newton iteration (monotone decrease of the residual's infinity norm).
+
+        Cheap for small models with an analytic Jacobian: no scipy call overhead. Returns the best
+        point reached; the caller checks it against ``ftol`` and falls back to the next method.
+        """
+        ftol = self.options.ftol
+        x = np.array(x0, dtype=float)
+        fx = np.asarray(fun(x), dtype=float)
+        norm = float(np.max(np.abs(fx)))
+        it = 0
+        while it < 50:
+            if norm <= ftol:
+                return x, it, "newton converged"
+            it += 1
+            jx = jac(x) if jac is not None else self._fd(fun, x, self._x_nominal, self._nx)
+            try:
+                dx = np.linalg.solve(jx, -fx)
+            except np.linalg.LinAlgError:
+                return x, it, f"newton: singular Jacobian at residual norm {norm:.3g}"
+            if not np.all(np.isfinite(dx)):
+                return x, it, f"newton: non-finite step at residual norm {norm:.3g}"
+            lam = 1.0
+            for _ in range(20):
+                xn = x + lam * dx
+                fn = np.asarray(fun(xn), dtype=float)
+                nn = float(np.max(np.abs(fn)))
+                if nn < norm:  # NaN compares False: the step is halved
+                    break
+                lam *= 0.5
+            else:
+                return x, it, f"newton: line search failed at residual norm {norm:.3g}"
+            x, fx, norm = xn, fn, nn
+        return x, it, f"newton: 50 iterations, residual norm {norm:.3g}"
 
     def _integrate_to_steady(
         self,
