@@ -132,6 +132,20 @@ class Handle:
         n_in = sum(self.size(n) for n in knowns)
         return np.column_stack([self.dirder(unknowns, knowns, e) for e in np.eye(n_in)])
 
+    def reinit(self, values: dict[str, float]) -> None:
+        """Reset and re-initialise with the given parameter (or start) values."""
+        self.fmu.reset()
+        if self.version == 2:
+            self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.set(list(values), list(values.values()))
+        self.fmu.exitInitializationMode()
+        if self.version == 2:
+            self.fmu.newDiscreteStates()
+        else:
+            self.fmu.updateDiscreteStates()
+        self.fmu.enterContinuousTimeMode()
+
     def get_state(self) -> Any:
         return self.fmu.getFMUState() if self.version == 3 else self.fmu.getFMUstate()
 
@@ -557,11 +571,21 @@ def test_directional_derivatives_match_finite_differences(
     scale = np.max(np.abs(J_fd), axis=1, keepdims=True) + 1e-300
     assert np.max(np.abs(J - J_fd) / scale) < 1e-6
     assert np.count_nonzero(J) > 0
-    # parameters are knowns too (before initialisation they are settable; derivatives always defined)
+    # parameters as knowns: against finite differences through reset and re-initialisation
     if params:
-        Jp = h.jacobian(h.derivative_vars, params)
-        assert Jp.shape[1] == len(params)
-        assert np.all(np.isfinite(Jp))
+        Jp = h.jacobian(unknowns, params)
+        p0 = h.get(params)
+        Jp_fd = np.zeros_like(Jp)
+        for j, name in enumerate(params):
+            step = 1e-6 * max(1.0, abs(p0[j]))
+            rows = []
+            for value in (p0[j] + step, p0[j] - step):
+                h.reinit({name: value})
+                h.set_x(x0)
+                rows.append(np.concatenate([h.dx(), h.get(h.output_vars)]))
+            Jp_fd[:, j] = (rows[0] - rows[1]) / (2 * step)
+        scale = np.max(np.abs(Jp_fd), axis=1, keepdims=True) + 1e-300
+        assert np.max(np.abs(Jp - Jp_fd) / scale) < 1e-6
 
 
 def _last_digit(value: float) -> float:
