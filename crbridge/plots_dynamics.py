@@ -38,6 +38,7 @@ def plot_heuristic_vs_identified(
         DataFrame from :func:`crbridge.identify.compare_dynamics` (index (output, input)).
     factor
         Width of the shaded agreement band (heuristic within identified / factor .. x factor).
+        Values below 1e-3 of a panel's largest value (zero dead times) are drawn on its floor.
     time_unit
         Label of the time axes.
     title
@@ -50,6 +51,7 @@ def plot_heuristic_vs_identified(
         blue dots (``gid="ok"``), each labelled "output/input".
     """
     from matplotlib.figure import Figure
+    from matplotlib.ticker import LogFormatterSciNotation, LogLocator, NullFormatter
 
     needed = [f"{c}_{w}" for c in _COLUMNS for w in ("heuristic", "identified")]
     missing = [c for c in needed if c not in getattr(comparison, "columns", [])]
@@ -69,9 +71,11 @@ def plot_heuristic_vs_identified(
             ax.text(0.5, 0.5, "all zero", ha="center", va="center", transform=ax.transAxes)
             ax.set_title(_LABELS[col])
             continue
-        lo, hi = positive.min() / (2 * factor), positive.max() * 2 * factor
-        floor = lo  # zeros (e.g. no dead time) are drawn on the floor of the axes
-        hh, mm = np.where(h > 0, h, floor), np.where(m > 0, m, floor)
+        top = positive.max()
+        # values below 1e-3 of the largest (e.g. no dead time, or a fitted 1e-20) sit on the floor
+        floor = max(positive.min(), 1e-3 * top) / 2
+        lo, hi = floor / factor, top * 2 * factor
+        hh, mm = np.where(h > floor, h, floor), np.where(m > floor, m, floor)
         line = np.array([lo, hi])
         ax.fill_between(line, line / factor, line * factor, color="0.9", label=f"within x{factor:g}")
         ax.plot(line, line, color="0.5", lw=1)
@@ -81,6 +85,11 @@ def plot_heuristic_vs_identified(
             ax.annotate(text, (x, y), fontsize=7, xytext=(3, 3), textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            if hi / lo < 100:  # less than two decades: label 1-2-5 ticks
+                axis.set_major_locator(LogLocator(base=10.0, subs=(1.0, 2.0, 5.0)))
+                axis.set_major_formatter(LogFormatterSciNotation(labelOnlyBase=False))
+            axis.set_minor_formatter(NullFormatter())
         ax.set_xlim(lo, hi)
         ax.set_ylim(lo, hi)
         unit = "" if col == "k" else f" ({time_unit})"
