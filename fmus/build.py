@@ -91,11 +91,16 @@ def _spec(name: str) -> ModelSpec:
         raise FMUError(msg, key=name, matches=matches) from None
 
 
-def _check_version(fmi_version: int) -> int:
-    if fmi_version not in (2, 3):
+def _check_version(fmi_version: int | str) -> int:
+    """Accept 2, 3, "2", "3.0", ...; anything else is an FMUError."""
+    try:
+        version = float(fmi_version) if not isinstance(fmi_version, bool) else None
+    except (TypeError, ValueError):
+        version = None
+    if version not in (2.0, 3.0):
         msg = f"fmi_version must be 2 or 3, got {fmi_version!r}"
         raise FMUError(msg, value=fmi_version)
-    return int(fmi_version)
+    return int(version)
 
 
 def fmi_header_dir() -> Path:
@@ -560,7 +565,14 @@ def build_fmu(
     cc = _compiler()
     key = _cache_key(spec, version, cc)
     cache = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    cache.mkdir(parents=True, exist_ok=True)
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        msg = (
+            f"cannot create the FMU cache folder {cache}: {exc}; pass cache_dir= or set the "
+            "CRBRIDGE_FMU_CACHE environment variable to a writable folder"
+        )
+        raise FMUError(msg, file=cache) from exc
     target = cache / f"{spec.name}-fmi{version}-{key[:16]}.fmu"
     if target.is_file() and not force:
         return target

@@ -236,7 +236,11 @@ Status core_get_nominals(Instance *m, double *nom, size_t nx) {
     size_t i;
     if (m == NULL) return ST_ERROR;
     if (check_nx(m, nx, "getNominalsOfContinuousStates") != ST_OK) return ST_ERROR;
-    for (i = 0; i < nx; i++) nom[i] = 1.0;
+    /* the magnitude of the start value (C ~ 0.06 kmol/m3 next to T ~ 82 degC), 1 for a zero start */
+    for (i = 0; i < nx; i++) {
+        double s = fabs(MODEL_START[X_OFFSET + i]);
+        nom[i] = s > 0.0 ? s : 1.0;
+    }
     return ST_OK;
 }
 

@@ -390,6 +390,23 @@ def test_unknown_model_and_version() -> None:
         build_fmu("pg_cstrr")
     with pytest.raises(FMUError, match="fmi_version must be 2 or 3, got 1"):
         build_fmu("pg_cstr", 1)
+    with pytest.raises(FMUError, match="fmi_version must be 2 or 3, got 'x'"):
+        build_fmu("pg_cstr", "x")  # type: ignore[arg-type]
+
+
+def test_unwritable_cache_is_a_clear_error(tmp_path: Path) -> None:
+    from crbridge_fmus.build import build_fmu
+
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    with pytest.raises(FMUError, match=r"cannot create the FMU cache folder .*CRBRIDGE_FMU_CACHE"):
+        build_fmu("faulty", 2, cache_dir=blocker / "cache")
+
+
+def test_version_may_be_given_as_text(tmp_path: Path) -> None:
+    from crbridge_fmus.build import build_fmu
+
+    assert build_fmu("faulty", "3.0", cache_dir=tmp_path) == build_fmu("faulty", 3, cache_dir=tmp_path)  # type: ignore[arg-type]
 
 
 def test_command_line_builds_and_reports(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
