@@ -563,3 +563,26 @@ def test_docs_option_table_lists_every_option() -> None:
     text = DOC.read_text(encoding="utf-8")
     for name in FMUOptions.model_fields:
         assert f"`{name}`" in text, name
+
+
+@pytest.mark.parametrize("iface", ["me", "cs"])
+def test_fault_fmu_error_status_and_nan_output(
+    iface: str, build_project_fmu: Any, adapter: FMUAdapter, extract_dir: str
+) -> None:
+    from crbridge.errors import ModelError
+
+    with adapter.open(build_project_fmu("faulty", 2), interface=iface, extract_dir=extract_dir) as s:
+        assert s.solve().converged
+        snap = s.snapshot()
+        s.set_values({"u": 19.0})  # the FMU returns fmi2Error when evaluated at error_at
+        with pytest.raises(FMUError, match=r"returned status Error.*error_at") as exc:
+            s.solve()
+        assert exc.value.status == "Error"
+        assert exc.value.call.startswith("fmi2Get")
+        s.restore(snap)
+        s.set_values({"u": 23.0})  # NaN output at nan_at
+        with pytest.raises(ModelError, match=r"non-finite outputs \['y'\]"):
+            s.solve()
+        s.restore(snap)
+        assert s.solve().converged
+        assert s.get_values(["y"])["y"] == pytest.approx(2.0)

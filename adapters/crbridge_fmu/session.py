@@ -527,6 +527,8 @@ class FMUSession(Session):
         self.raw.set_x(x)
         f = self.raw.get_dx()
         self._x = x.copy()
+        if converged and self.model.outputs:
+            self._check_outputs_finite()
         return SolveInfo(
             converged=converged,
             residual_norm=float(np.max(np.abs(f))),
@@ -536,6 +538,15 @@ class FMUSession(Session):
             message="" if converged else f"scaled residual {r:.3g} > tol {tol:g} ({msg})",
             seconds=time.perf_counter() - t0,
         )
+
+    def _check_outputs_finite(self) -> None:
+        plan = self._plan([e.name for e in self.model.outputs])
+        y = plan.get(self.raw)
+        if not np.all(np.isfinite(y)):
+            bad = [e.name for e, v in zip(plan.elements, y, strict=True) if not np.isfinite(v)]
+            name = self.model.folder.source.name
+            msg = f"FMU {name} returns non-finite outputs {bad[:5]} at the steady state"
+            raise ModelError(msg, adapter="fmu", variable=bad[0])
 
     def _integrate_to_steady(
         self, x0: np.ndarray, s: np.ndarray, check_time: Callable[[], None]
