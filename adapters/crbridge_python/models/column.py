@@ -179,6 +179,95 @@ class Column(ODEModel):
         out[n + 2 :] = dM
         return out
 
+    def jac_f(self, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Analytic ``(df/dz, df/du)``; B columns follow ``[L, V, F, zF]`` (per minute).
+
+        With ``num_i = d(M_i x_i)/dt - x_i dM_i/dt`` the composition equation is
+        ``dx_i/dt = num_i / M_i``; ``num_i`` does not depend on ``M_i`` (the weir-flow terms cancel),
+        so ``d(dx_i/dt)/dM_i = -(dx_i/dt) / M_i``.
+        """
+        n, nf, a = self.N, self.NF, self.alpha
+        L, V, F, zF = u[0], u[1], u[2], u[3]
+        xB = z[0]
+        x = z[1 : n + 1]
+        xD = z[n + 1]
+        M = z[n + 2 :]
+        ra = self.rho * self.area
+        how = M / ra - self.h_w
+        pos = how > 0.0
+        howp = np.where(pos, how, 0.0)
+        c = self.rho * _FRANCIS * self.l_w
+        Li = c * howp**1.5
+        dLi = np.where(pos, 1.5 * c * np.sqrt(howp) / ra, 0.0)
+        den = 1.0 + (a - 1.0) * x
+        yx = a * x / den
+        dyx = a / den**2
+        denB = 1.0 + (a - 1.0) * xB
+        yB = a * xB / denB
+        dyB = a / denB**2
+        L_in = np.append(Li[1:], L)
+        x_in = np.append(x[1:], xD)
+        y_below = np.concatenate(([yB], yx[:-1]))
+        dM = L_in - Li
+        dM[nf - 1] += F
+        num = L_in * x_in + V * y_below - Li * x - V * yx - x * dM
+        num[nf - 1] += F * zF
+        dx = num / M
+
+        nz = 2 * n + 2
+        A = np.zeros((nz, nz))
+        B = np.zeros((nz, 4))
+        ix = np.arange(1, n + 1)  # rows/cols of x_i
+        im = np.arange(n + 2, 2 * n + 2)  # rows/cols of M_i
+        # dM_i/dt
+        A[im, im] = -dLi
+        A[im[:-1], im[1:]] = dLi[1:]
+        B[im[-1], 0] = 1.0
+        B[im[nf - 1], 2] = 1.0
+        # dx_i/dt
+        A[ix, ix] = (-Li - V * dyx - dM) / M
+        A[ix[:-1], ix[1:]] = L_in[:-1] / M[:-1]
+        A[ix[-1], n + 1] = L / M[-1]
+        A[ix[1:], ix[:-1]] = V * dyx[:-1] / M[1:]
+        A[ix[0], 0] = V * dyB / M[0]
+        A[ix, im] = -dx / M
+        A[ix[:-1], im[1:]] = dLi[1:] * (x[1:] - x[:-1]) / M[:-1]
+        B[ix[-1], 0] = (xD - x[-1]) / M[-1]
+        B[ix, 1] = (y_below - yx) / M
+        B[ix[nf - 1], 2] = (zF - x[nf - 1]) / M[nf - 1]
+        B[ix[nf - 1], 3] = F / M[nf - 1]
+        # condenser and reboiler
+        A[n + 1, ix[-1]] = V * dyx[-1] / self.M_D
+        A[n + 1, n + 1] = -V / self.M_D
+        B[n + 1, 1] = (yx[-1] - xD) / self.M_D
+        A[0, ix[0]] = Li[0] / self.M_B
+        A[0, 0] = (-V * dyB - Li[0] + V) / self.M_B
+        A[0, im[0]] = dLi[0] * (x[0] - xB) / self.M_B
+        B[0, 1] = (xB - yB) / self.M_B
+        return A, B
+
+    def jac_g(self, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Analytic ``(dg/dz, dg/du)`` of ``[xD_out, xB_out, D, B, Mvol[..], Lvol[..]]``."""
+        n = self.N
+        M = z[n + 2 :]
+        ra = self.rho * self.area
+        how = M / ra - self.h_w
+        pos = how > 0.0
+        c = self.rho * _FRANCIS * self.l_w
+        dLi = np.where(pos, 1.5 * c * np.sqrt(np.where(pos, how, 0.0)) / ra, 0.0)
+        ny, nz = 4 + 2 * n, 2 * n + 2
+        C = np.zeros((ny, nz))
+        D = np.zeros((ny, 4))
+        im = np.arange(n + 2, 2 * n + 2)
+        C[0, n + 1] = 1.0
+        C[1, 0] = 1.0
+        D[2, 0], D[2, 1] = -1.0, 1.0
+        C[3, im[0]] = dLi[0]
+        D[3, 1] = -1.0
+        C[4 + np.arange(n), im] = 1.0 / self.rho
+        C[4 + n + np.arange(n), im] = dLi / self.rho
+        return C, D
+
     def g(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Outputs ``[xD_out, xB_out, D, B, Mvol[1..N] (m3), Lvol[1..N] (m3/min)]``."""
         n = self.N
