@@ -22,6 +22,7 @@ import importlib
 import pickle
 import threading
 import time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, wait
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from crbridge.adapter import Adapter, ReopenSpec, Session
 from crbridge.errors import (
     AdapterNotFoundError,
     ConvergenceError,
+    FMUError,
     InputBoundsError,
     ModelError,
     PluginError,
@@ -56,6 +58,8 @@ RUN_ERRORS: tuple[type[BaseException], ...] = (
     ModelError,
     InputBoundsError,
     SimulatorTimeoutError,
+    SimulatorCrashedError,  # an isolated worker died on this run; the next call restarts it
+    FMUError,  # an FMI error status at this input value
 )
 
 
@@ -243,8 +247,13 @@ def open_session(ref: Any, adapter: str | None = None, options: dict[str, Any] |
 
 
 def spec_key(spec: ReopenSpec) -> str:
-    """Stable cache key of a re-open spec (hash of its pickle)."""
-    return hashlib.sha256(pickle.dumps(spec, protocol=4)).hexdigest()
+    """Cache key of a re-open spec: hash of adapter, reference and options.
+
+    ``values`` and ``state`` are left out: every task restores the nominal snapshot (or sets the
+    nominal inputs) itself, so a session opened for an earlier study of the same model serves.
+    """
+    options = sorted((str(k), v) for k, v in dict(spec.options).items())
+    return hashlib.sha256(pickle.dumps((spec.adapter, spec.ref, options), protocol=4)).hexdigest()
 
 
 def open_from_spec(spec: ReopenSpec) -> Session:
@@ -263,8 +272,10 @@ def open_from_spec(spec: ReopenSpec) -> Session:
 
 #: Sessions opened for worker tasks, keyed by (spec key, thread id): a session is never shared
 #: between threads (thread pools, Dask workers with several threads).
-_WORKER_SESSIONS: dict[tuple[str, int], Session] = {}
+_WORKER_SESSIONS: OrderedDict[tuple[str, int], Session] = OrderedDict()
 _CACHE_LOCK = threading.Lock()
+#: Most sessions a worker process keeps open (least recently used ones are closed).
+MAX_WORKER_SESSIONS = 8
 
 
 def clear_worker_cache() -> None:
@@ -295,11 +306,20 @@ class RunTask:
 def execute_run(task: RunTask) -> RunOutcome:
     """Worker entry point: open (or reuse) the session for ``task.spec`` and perform the run."""
     cache_key = (task.key, threading.get_ident())
-    session = _WORKER_SESSIONS.get(cache_key)
+    with _CACHE_LOCK:
+        session = _WORKER_SESSIONS.get(cache_key)
+        if session is not None:
+            _WORKER_SESSIONS.move_to_end(cache_key)
     if session is None:
         session = open_from_spec(task.spec)
+        evicted = []
         with _CACHE_LOCK:
             _WORKER_SESSIONS[cache_key] = session
+            while len(_WORKER_SESSIONS) > MAX_WORKER_SESSIONS:
+                evicted.append(_WORKER_SESSIONS.popitem(last=False)[1])
+        for old in evicted:
+            with contextlib.suppress(Exception):
+                old.close()
     try:
         return perform_run(
             session,
