@@ -64,7 +64,7 @@ def test_dask_local_cluster_gives_identical_results(monkeypatch: pytest.MonkeyPa
     serial_toy = run_study(pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3}))
     with (
         distributed.LocalCluster(
-            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=40
+            n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0", silence_logs=40
         ) as cluster,
         distributed.Client(cluster) as client,
     ):
@@ -155,3 +155,32 @@ def test_external_simulator_in_workers(tmp_path: Path) -> None:
     assert par.provenance["model_sha256"] == digest
     assert par.provenance["adapter"] == "jsonsim"
     assert "reactor" in par.holdups
+
+
+def test_worker_cache_is_bounded_and_ignores_state(monkeypatch: pytest.MonkeyPatch) -> None:
+    execution.clear_worker_cache()
+    monkeypatch.setattr(execution, "MAX_WORKER_SESSIONS", 2)
+    s = pm.ToyAdapter().open("linear")
+    s.solve()
+    names, nominal = ("u1", "u2", "d1"), np.array([1.0, 2.0, 0.5])
+    # specs that differ only in values/state share one session
+    for values in ({"u1": 1.0}, {"u1": 1.5}):
+        spec = execution.ReopenSpec("perturb_models:ToyAdapter", "linear", {}, None, values)
+        task = execution.RunTask(
+            spec, execution.spec_key(spec), s.snapshot(), names, nominal, "u1", 1.01, ("y1",)
+        )
+        assert execution.execute_run(task).converged
+    assert len(execution._WORKER_SESSIONS) == 1
+    # other options: other sessions, at most MAX_WORKER_SESSIONS kept, the oldest closed
+    opened = []
+    for k in range(3):
+        spec = execution.ReopenSpec("perturb_models:ToyAdapter", "linear", {"tag": k})
+        task = execution.RunTask(
+            spec, execution.spec_key(spec), s.snapshot(), names, nominal, "u1", 1.01, ("y1",)
+        )
+        execution.execute_run(task)
+        opened.append(next(reversed(execution._WORKER_SESSIONS.values())))
+    assert len(execution._WORKER_SESSIONS) == 2
+    assert opened[0].closed
+    assert not opened[2].closed
+    execution.clear_worker_cache()
