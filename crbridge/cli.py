@@ -56,7 +56,8 @@ EXIT_CODES: dict[int, str] = {
     EXIT_OK: "success",
     EXIT_FAILED_RUNS: "the study completed but some perturbed runs failed (report written without them)",
     EXIT_USAGE: "usage or validation error (command line, study file, model file)",
-    EXIT_ADAPTER: "adapter or simulator error (model not found, simulator crashed, nominal point not converged)",
+    EXIT_ADAPTER: "adapter or simulator error (model not found, simulator crashed, nominal point not "
+    "converged)",
     EXIT_ANALYSIS: "the C&R analysis could not be computed (e.g. singular gain matrix)",
     EXIT_INTERNAL: "internal error (a bug in crbridge: please report it, with --debug output)",
     EXIT_INTERRUPTED: "interrupted (Ctrl-C); the study directory keeps finished runs, run again to resume",
@@ -101,9 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("study", type=Path, help="study file (TOML)")
     r.add_argument("--out", type=Path, help="output directory (default: report.dir of the study file)")
     par = r.add_mutually_exclusive_group()
-    par.add_argument("--jobs", type=int, default=1, help="worker processes for the perturbed runs (default 1)")
+    par.add_argument(
+        "--jobs", type=int, default=1, help="worker processes for the perturbed runs (default 1)"
+    )
     par.add_argument("--dask", metavar="ADDRESS", help="run on a Dask scheduler, e.g. tcp://host:8786")
-    r.add_argument("--fresh", action="store_true", help="discard a previous study directory instead of resuming")
+    r.add_argument(
+        "--fresh", action="store_true", help="discard a previous study directory instead of resuming"
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     common(r)
 
@@ -128,6 +133,9 @@ def build_parser() -> argparse.ArgumentParser:
     f = sub.add_parser("fmus", help="the bundled FMUs")
     fsub = f.add_subparsers(dest="fmus_command", metavar="ACTION", parser_class=_Parser)
     fb = fsub.add_parser("build", help="compile the bundled FMUs with gcc into the cache")
+    fb.add_argument("names", nargs="*", help="models to build (default: all bundled FMUs)")
+    fb.add_argument("--fmi", type=int, nargs="+", choices=(2, 3), default=[2, 3], help="FMI versions (2 3)")
+    fb.add_argument("--cache-dir", type=Path, help="cache folder (default: $CRBRIDGE_FMU_CACHE or ~/.cache)")
     fb.add_argument("--force", action="store_true", help="rebuild even when up to date")
     common(fb)
     return p
@@ -184,10 +192,13 @@ def cmd_validate(args: argparse.Namespace) -> int:
         _print_json(info)
     else:
         what = study.model if study.kind == "model" else f"linear {study.kind}"
-        _say(args, (
-            f"{args.study}: valid study {study.name!r} ({what}): "
-            f"{len(info['manipulated'])} MV, {len(info['disturbances'])} DV, {len(info['controlled'])} CV"
-        ))
+        _say(
+            args,
+            (
+                f"{args.study}: valid study {study.name!r} ({what}): "
+                f"{len(info['manipulated'])} MV, {len(info['disturbances'])} DV, {len(info['controlled'])} CV"
+            ),
+        )
     return EXIT_OK
 
 
@@ -207,8 +218,9 @@ def cmd_adapters(args: argparse.Namespace) -> int:
     for r in rows:
         caps = r.get("capabilities") or {}
         on = ", ".join(k for k, v in caps.items() if v) if isinstance(caps, dict) else str(caps)
-        table.append([str(r.get("name", "")), str(r.get("version", "")), on or "-",
-                      str(r.get("description", ""))])
+        table.append(
+            [str(r.get("name", "")), str(r.get("version", "")), on or "-", str(r.get("description", ""))]
+        )
     _say(args, _text_table(["adapter", "version", "capabilities", "description"], table))
     return EXIT_OK
 
@@ -230,15 +242,19 @@ def _text_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
 
 
 def cmd_fmus_build(args: argparse.Namespace) -> int:
-    """``crbridge fmus build``: compile the bundled FMUs."""
+    """``crbridge fmus build``: compile the bundled FMUs (cached; only changed sources are rebuilt)."""
     from crbridge_fmus import build
 
-    paths = build.build_all(force=args.force)
-    items = [str(p) for p in (paths.values() if isinstance(paths, dict) else paths)]
+    names = args.names or build.available()
+    built = []
+    for name in names:
+        for version in args.fmi:
+            path = build.build_fmu(name, version, cache_dir=args.cache_dir, force=args.force)
+            built.append({"name": name, "fmi_version": version, "path": str(path)})
+            if not args.json:
+                _say(args, f"{name} FMI {version}.0: {path}")
     if args.json:
-        _print_json({"fmus": items})
-    else:
-        _say(args, "built FMUs:\n" + "\n".join(f"  {p}" for p in items))
+        _print_json({"fmus": built})
     return EXIT_OK
 
 
@@ -260,7 +276,7 @@ def cmd_analyse(args: argparse.Namespace) -> int:
     else:
         _say(args, analysis.text_summary())
         if paths is not None:
-            _say(args, f"\nreport: {paths['html'] if 'html' in paths else args.out}")
+            _say(args, f"\nreport: {paths.get('html', args.out)}")
     return EXIT_OK
 
 
@@ -325,8 +341,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     executor, closer = _executor(args)
     try:
         outcome = run_study_file(
-            study, out=args.out, executor=executor, fresh=args.fresh,
-            progress=not args.no_progress and not args.json, log=lambda t: _say(args, t),
+            study,
+            out=args.out,
+            executor=executor,
+            fresh=args.fresh,
+            progress=not args.no_progress and not args.json,
+            log=lambda t: _say(args, t),
         )
     finally:
         _close(closer)
@@ -337,8 +357,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """``crbridge demo``: build the PG CSTR FMU, run the default study, write the report."""
     from crbridge.report.runner import demo
 
-    outcome, note = demo(args.out, use_python=args.python, progress=not args.no_progress and not args.json,
-                         log=lambda t: _say(args, t))
+    outcome, note = demo(
+        args.out,
+        use_python=args.python,
+        progress=not args.no_progress and not args.json,
+        log=lambda t: _say(args, t),
+    )
     return _finish_run(args, outcome, {"demo": note})
 
 
@@ -368,8 +392,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return func(args)
     except KeyboardInterrupt:
-        sys.stderr.write("\ncrbridge: interrupted; finished runs are kept in the study directory, "
-                         "run the same command again to resume\n")
+        sys.stderr.write(
+            "\ncrbridge: interrupted; finished runs are kept in the study directory, "
+            "run the same command again to resume\n"
+        )
         return EXIT_INTERRUPTED
     except CrbridgeError as exc:
         if args.debug:
@@ -381,7 +407,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             traceback.print_exc()
         sys.stderr.write(
-            f"crbridge: internal error: {type(exc).__name__}: {exc} (please report it; --debug shows the traceback)\n"
+            f"crbridge: internal error: {type(exc).__name__}: {exc} "
+            "(please report it; --debug shows the traceback)\n"
         )
         return EXIT_INTERNAL
 

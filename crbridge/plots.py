@@ -34,9 +34,10 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "DC1_LINEWIDTH",
     "dc_levels",
+    "figure_png",
     "figure_to_base64",
-    "plot_dc_map",
     "plot_dc_curves",
+    "plot_dc_map",
     "plot_drga",
     "plot_dynamics_comparison",
     "save_figure",
@@ -156,8 +157,9 @@ def plot_dc_map(
             # shading on a log scale (DC spans decades); bands bounded by the contour levels
             floor = max(zmin, zmax * 1e-6, 1e-12)
             edges = sorted({floor * 0.9999, *[lev for lev in levels if floor < lev < zmax], zmax * 1.0001})
-            fill = ax.contourf(lw, phi, np.log10(np.clip(z, floor, None)), levels=np.log10(edges),
-                               cmap="viridis", alpha=0.55)
+            fill = ax.contourf(
+                lw, phi, np.log10(np.clip(z, floor, None)), levels=np.log10(edges), cmap="viridis", alpha=0.55
+            )
             fill.set_gid("dc_fill")
             thin = [lev for lev in levels if lev != 1.0]
             if thin:
@@ -169,11 +171,25 @@ def plot_dc_map(
             cs1.set_gid("dc1")
             ax.clabel(cs1, fmt={1.0: "DC = 1"}, fontsize=8)
         elif zmax <= 1.0:
-            ax.text(0.02, 0.97, f"DC < 1 everywhere (max {zmax:.3g})", transform=ax.transAxes,
-                    va="top", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+            ax.text(
+                0.02,
+                0.97,
+                f"DC < 1 everywhere (max {zmax:.3g})",
+                transform=ax.transAxes,
+                va="top",
+                fontsize=8,
+                bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+            )
         else:
-            ax.text(0.02, 0.97, f"DC > 1 everywhere (min {zmin:.3g})", transform=ax.transAxes,
-                    va="top", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+            ax.text(
+                0.02,
+                0.97,
+                f"DC > 1 everywhere (min {zmin:.3g})",
+                transform=ax.transAxes,
+                va="top",
+                fontsize=8,
+                bbox={"facecolor": "white", "alpha": 0.8, "lw": 0},
+            )
         ax.set_title(str(name))
         ax.set_xlabel(f"log10 w (w in rad/{time_unit})")
         ax.set_ylabel("disturbance direction (deg)")
@@ -279,8 +295,12 @@ def plot_drga(
         ax.axhline(0.0, color="0.6", lw=0.8, gid="reference")
         for j, inp in enumerate(inputs):
             paired = pairing.get(str(out)) == str(inp)
-            (line,) = ax.semilogx(w, vals[:, i, j], lw=2.4 if paired else 1.3,
-                                  label=f"{out}-{inp}" + (" (paired)" if paired else ""))
+            (line,) = ax.semilogx(
+                w,
+                vals[:, i, j],
+                lw=2.4 if paired else 1.3,
+                label=f"{out}-{inp}" + (" (paired)" if paired else ""),
+            )
             line.set_gid(f"drga:{out}:{inp}")
         ax.set_title(f"DRGA, output {out}")
         ax.set_xlabel(f"w (rad/{time_unit})")
@@ -322,16 +342,21 @@ def plot_dynamics_comparison(table: Any, *, title: str | None = None) -> Figure:
     return fig
 
 
+def figure_png(fig: Figure, *, dpi: int = 110) -> bytes:
+    """Render a figure once as PNG bytes (Agg canvas)."""
+    buf = io.BytesIO()
+    fig.savefig(buf, dpi=dpi, format="png")
+    return buf.getvalue()
+
+
 def save_figure(fig: Figure, path: str | Path, *, dpi: int = 110) -> Path:
     """Write a figure as PNG (Agg canvas) and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, format="png")
+    path.write_bytes(figure_png(fig, dpi=dpi))
     return path
 
 
 def figure_to_base64(fig: Figure, *, dpi: int = 90) -> str:
     """Render a figure as PNG and return it base64-encoded (for embedding in HTML)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, dpi=dpi, format="png")
-    return base64.b64encode(buf.getvalue()).decode("ascii")
+    return base64.b64encode(figure_png(fig, dpi=dpi)).decode("ascii")

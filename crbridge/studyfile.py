@@ -9,7 +9,7 @@ parts; step, gain and holdup options) plus the sections the command line needs:
 ``[report]`` (:class:`ReportOptions`)
     output directory, which figures, HTML.
 ``[heuristics]`` (:class:`HeuristicOptions`)
-    dynamics from holdups (METHODS.md section 5): on/off, condenser/reboiler ratio, per-pair overrides.
+    dynamics from holdups (METHODS.md section 5): on/off, identification, roles, per-pair overrides.
 ``[[connections]]`` (:class:`ConnectionSpec`)
     part output -> part input with a gain (METHODS.md section 6).
 ``[plant]`` (:class:`LinearPlant`) or ``[flowsheet.<part>]`` (:class:`LinearPart`)
@@ -205,8 +205,6 @@ class HeuristicOptions(_Strict):
     enabled
         Build dynamics from the holdups the adapter reports (a steady-state-only analysis when off
         or when there are no holdups).
-    condenser_reboiler_ratio
-        tau_C = tau_R = ratio x tau_I when the condenser and reboiler holdups are unknown (0.5).
     identify
         Also step the model dynamically (adapters with dynamic stepping) and fit first order plus
         dead time per pair, for the heuristic vs identified table.
@@ -224,7 +222,6 @@ class HeuristicOptions(_Strict):
     """
 
     enabled: bool = True
-    condenser_reboiler_ratio: float = Field(default=0.5, ge=0)
     identify: bool = False
     identify_horizon: float | None = Field(default=None, gt=0)
     overrides: list[DynamicsOverride] = Field(default_factory=list)
@@ -365,13 +362,17 @@ class StudyFile(Study):
                 if part not in self.flowsheet:
                     hint = close_matches(part, self.flowsheet)
                     msg = (
-                        f"connections[{i}].{end}: no part {part!r} in {ref!r}; parts are {sorted(self.flowsheet)}"
+                        f"connections[{i}].{end}: no part {part!r} in {ref!r}; "
+                        f"parts are {sorted(self.flowsheet)}"
                         + (f" (did you mean {hint[0]!r}?)" if hint else "")
                     )
                     raise ValueError(msg)
                 names = getattr(self.flowsheet[part], side)
                 if var not in names:
-                    msg = f"connections[{i}].{end}: {var!r} in {ref!r} is not one of part {part!r}'s {side} {names}"
+                    msg = (
+                        f"connections[{i}].{end}: {var!r} in {ref!r} is not one of part "
+                        f"{part!r}'s {side} {names}"
+                    )
                     raise ValueError(msg)
 
     # --- conveniences ---------------------------------------------------------------------------
@@ -387,13 +388,15 @@ class StudyFile(Study):
     def engine_study(self) -> Study:
         """The :class:`~crbridge.study.Study` the perturbation engine runs (only its own fields)."""
         data = {k: getattr(self, k) for k in Study.model_fields if k not in ("analysis", "report")}
-        return Study.model_validate({k: (v.model_dump() if isinstance(v, BaseModel) else v)
-                                     for k, v in data.items()} | {
-            "manipulated": [m.model_dump() for m in self.manipulated],
-            "disturbances": [d.model_dump() for d in self.disturbances],
-            "controlled": [c.model_dump() for c in self.controlled],
-            "parts": [p.model_dump() for p in self.parts],
-        })
+        return Study.model_validate(
+            {k: (v.model_dump() if isinstance(v, BaseModel) else v) for k, v in data.items()}
+            | {
+                "manipulated": [m.model_dump() for m in self.manipulated],
+                "disturbances": [d.model_dump() for d in self.disturbances],
+                "controlled": [c.model_dump() for c in self.controlled],
+                "parts": [p.model_dump() for p in self.parts],
+            }
+        )
 
     def ranges(self) -> dict[str, float]:
         """Allowed change of every MV and DV (1 where a linear plant gives none: already scaled)."""
@@ -451,7 +454,7 @@ def _key_lines(text: str) -> dict[tuple[Any, ...], int]:
             continue
         key = (*current, *_split_key(m.group(1)))
         lines.setdefault(key, n)
-        rest = line[m.end():]
+        rest = line[m.end() :]
         # inline tables: "qw = { allowed_change = 5 }" and arrays of them on one line
         if "{" in rest:
             depth_items = rest.split("{")
@@ -508,7 +511,9 @@ _TYPE_HINTS = {
 }
 
 
-def parse_study(data: Mapping[str, Any], *, file: str | Path | None = None, text: str | None = None) -> StudyFile:
+def parse_study(
+    data: Mapping[str, Any], *, file: str | Path | None = None, text: str | None = None
+) -> StudyFile:
     """Validate already-parsed study data into a :class:`StudyFile`.
 
     Parameters
@@ -541,12 +546,16 @@ def parse_study(data: Mapping[str, Any], *, file: str | Path | None = None, text
             msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
             if typ == "extra_forbidden":
                 parent_model = _model_at(loc[:-1])
-                known = sorted(
-                    (f.alias or n) for n, f in parent_model.model_fields.items()
-                ) if parent_model else []
+                known = (
+                    sorted((f.alias or n) for n, f in parent_model.model_fields.items())
+                    if parent_model
+                    else []
+                )
                 hint = close_matches(str(loc[-1]), known)
-                msg = "unknown key" + (f" (did you mean {hint[0]!r}?)" if hint else "") + (
-                    f"; expected one of {known}" if known else ""
+                msg = (
+                    "unknown key"
+                    + (f" (did you mean {hint[0]!r}?)" if hint else "")
+                    + (f"; expected one of {known}" if known else "")
                 )
             elif typ in _TYPE_HINTS:
                 msg = f"expected {_TYPE_HINTS[typ]}" + ("" if typ == "missing" else f" ({msg})")
@@ -555,7 +564,7 @@ def parse_study(data: Mapping[str, Any], *, file: str | Path | None = None, text
                 if m:
                     key = m.group(1)
                     loc = _parse_loc(key)
-                    msg = msg[m.end():]
+                    msg = msg[m.end() :]
             line = locate_key(text, loc) if text is not None else None
             where = f"line {line}: " if line else ""
             quiet = typ in ("missing", "extra_forbidden") or not loc
@@ -773,7 +782,7 @@ def _check_model_block(path: Path, text: str, data: Mapping[str, Any]) -> dict[s
         if not loc:
             m = re.match(r"^([A-Za-z_][\w.\[\]]*): ", msg)
             if m:
-                key, loc, msg = m.group(1), _parse_loc(m.group(1)), msg[m.end():]
+                key, loc, msg = m.group(1), _parse_loc(m.group(1)), msg[m.end() :]
         line = locate_key(text, loc) if path.suffix.lower() != ".json" else _json_line(text, loc)
         where = f" line {line}:" if line else ""
         full = f"invalid model file {str(path)!r}:{where} {key}: {msg}"

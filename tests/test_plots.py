@@ -38,7 +38,8 @@ def test_dc_map_has_one_panel_per_mv_with_labels():
         assert ax.get_ylabel() == "disturbance direction (deg)"
         assert ax.get_ylim() == (0.0, 180.0)
         lo, hi = ax.get_xlim()
-        assert lo == pytest.approx(-3.0) and hi == pytest.approx(1.0)
+        assert lo == pytest.approx(-3.0)
+        assert hi == pytest.approx(1.0)
 
 
 def test_dc_map_draws_the_bold_dc1_contour_where_it_crosses():
@@ -138,8 +139,12 @@ def test_dynamics_comparison_two_panels():
     import pandas as pd
 
     t = pd.DataFrame(
-        {"tau_heuristic": [8.6, 8.6], "tau_identified": [8.5, 9.0], "theta_heuristic": [0, 0],
-         "theta_identified": [0.1, 0.0]},
+        {
+            "tau_heuristic": [8.6, 8.6],
+            "tau_identified": [8.5, 9.0],
+            "theta_heuristic": [0, 0],
+            "theta_identified": [0.1, 0.0],
+        },
         index=pd.MultiIndex.from_tuples([("T", "qw"), ("T", "F")]),
     )
     fig = plots.plot_dynamics_comparison(t)

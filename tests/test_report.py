@@ -72,7 +72,7 @@ def test_verdict_changes_when_the_disturbance_grows(cases):
     assert any(r.steady_state for r in sat["u1"].ranges)
     line = next(s for s in a.verdicts if s.startswith("u1 saturates"))
     assert "already at steady state" in line
-    ss = [r for r in sat["u1"].ranges if r.steady_state][0]
+    ss = next(r for r in sat["u1"].ranges if r.steady_state)
     phi = a.directions_deg
     inside = (phi >= ss.phi_from_deg) & (phi <= ss.phi_to_deg)
     assert np.all(a.dc_map["u1"][inside, 0] > 1)
@@ -114,7 +114,8 @@ def test_uncontrolled_output_offsets(cases):
     assert a.uncontrolled.loc["0 deg", "change of T3"] == pytest.approx(exp["dT3"][0], rel=0.02)
     assert a.uncontrolled.loc["90 deg", "change of T3"] == pytest.approx(exp["dT3"][2], abs=0.01)
     assert a.dc_steady.loc["0 deg"].iloc[-1] == pytest.approx(exp["dc"][0], rel=0.02)
-    assert a.tuning is None and any("no IMC-PI tuning" in n for n in a.notes)
+    assert a.tuning is None
+    assert any("no IMC-PI tuning" in n for n in a.notes)
     assert "no MV saturates for any disturbance direction at steady state" in a.verdicts
 
 
@@ -124,7 +125,7 @@ def test_nonsquare_without_controlled_is_refused(cases):
     c = cases["hen_no_bypass"]
     P = TransferMatrix.from_gains(np.array(c["P"]), inputs=c["mvs"], outputs=c["outputs"])
     Pd = TransferMatrix.from_gains(np.array(c["Pd"]), inputs=c["dvs"], outputs=c["outputs"])
-    with pytest.raises(NonSquareError, match="analysis.controlled"):
+    with pytest.raises(NonSquareError, match=r"analysis\.controlled"):
         analyse(P, Pd, AnalysisOptions(), dynamic=False)
 
 
@@ -136,12 +137,16 @@ def test_saturation_verdict_on_a_known_map():
     z[10, :] = 1.5  # 100 deg already at steady state
     v = saturation_verdict("LH", w, phi, z)
     assert [(r.phi_from_deg, r.phi_to_deg, r.steady_state) for r in v.ranges] == [
-        (100.0, 100.0, True), (20.0, 40.0, False)]
+        (100.0, 100.0, True),
+        (20.0, 40.0, False),
+    ]
     assert v.ranges[1].w_onset == pytest.approx(w[20])
     text = str(v)
     assert text.startswith("LH saturates already at steady state for direction 100 deg (offset)")
     assert f"above {fmt_num(w[20])} rad/min for directions 20-40 deg" in text
-    assert pairing_sentence({"xD": "L", "xB": "V"}, {"xD": 1.8, "xB": 1.8}) == "pair xD-L, xB-V; lambda11 = 1.8"
+    assert (
+        pairing_sentence({"xD": "L", "xB": "V"}, {"xD": 1.8, "xB": 1.8}) == "pair xD-L, xB-V; lambda11 = 1.8"
+    )
 
 
 def test_write_report_files_and_self_contained_html(shell, tmp_path):
@@ -176,13 +181,16 @@ def test_dc_map_png_panels_match_mvs(shell):
     titled = [ax.get_title() for ax in dc_fig.axes if ax.get_visible() and ax.get_title()]
     assert titled == shell.mvs
     drga_fig = figs["drga"][1]
-    n_lines = sum(1 for ax in drga_fig.axes for ln in ax.get_lines() if (ln.get_gid() or "").startswith("drga:"))
+    n_lines = sum(
+        1 for ax in drga_fig.axes for ln in ax.get_lines() if (ln.get_gid() or "").startswith("drga:")
+    )
     assert n_lines == len(shell.controlled) * len(shell.mvs)
 
 
 def test_text_summary_and_json_dict(shell):
     text = shell.text_summary()
-    assert "Verdicts:" in text and "pair y1-u1, y2-u2" in text
+    assert "Verdicts:" in text
+    assert "pair y1-u1, y2-u2" in text
     d = shell.to_dict()
     assert d["gains"]["index"] == ["y1", "y2"]
     assert d["saturation"][0]["mv"] == "u1"

@@ -52,11 +52,13 @@ def line_of(text: str, needle: str) -> int:
 
 
 def test_valid_study_composes_the_engine_study(tmp_path):
-    text = BASE + "\n[analysis]\nw_min = 0.01\nlambda = 2.5\npairing = { T_out = \"qw\" }\n"
+    text = BASE + '\n[analysis]\nw_min = 0.01\nlambda = 2.5\npairing = { T_out = "qw" }\n'
     s = load_study(write(tmp_path, text))
-    assert isinstance(s, StudyFile) and isinstance(s, Study)
+    assert isinstance(s, StudyFile)
+    assert isinstance(s, Study)
     assert s.kind == "model"
-    assert s.analysis.w_min == 0.01 and s.analysis.lambda_ == 2.5
+    assert s.analysis.w_min == 0.01
+    assert s.analysis.lambda_ == 2.5
     assert s.analysis.pairing == {"T_out": "qw"}
     eng = s.engine_study()
     assert type(eng) is Study
@@ -76,7 +78,8 @@ def test_wrong_type_names_key_line_and_expectation(tmp_path):
     assert err.file == path
     assert err.key == "disturbances[1].allowed_change"
     assert err.line == line_of(text, '"five"')
-    assert "expected a number" in str(err) and "'five'" in str(err)
+    assert "expected a number" in str(err)
+    assert "'five'" in str(err)
     assert f"line {err.line}" in str(err)
 
 
@@ -121,7 +124,7 @@ def test_missing_file_is_a_study_file_error(tmp_path):
 
 
 def test_exactly_one_plant_description(tmp_path):
-    text = BASE + '\n[plant]\nP = [[1.0]]\nPd = [[1.0, 2.0]]\n'
+    text = BASE + "\n[plant]\nP = [[1.0]]\nPd = [[1.0, 2.0]]\n"
     with pytest.raises(StudyFileError, match="exactly one of 'model'"):
         load_study(write(tmp_path, text))
     no_model = BASE.replace('model = "pg_cstr"\n', "")
@@ -130,7 +133,10 @@ def test_exactly_one_plant_description(tmp_path):
 
 
 def test_plant_shapes_are_checked(tmp_path):
-    text = BASE.replace('model = "pg_cstr"\nadapter = "python"\n', "") + "\n[plant]\nP = [[1.0, 2.0]]\nPd = [[1.0, 2.0]]\n"
+    text = (
+        BASE.replace('model = "pg_cstr"\nadapter = "python"\n', "")
+        + "\n[plant]\nP = [[1.0, 2.0]]\nPd = [[1.0, 2.0]]\n"
+    )
     with pytest.raises(StudyFileError) as info:
         load_study(write(tmp_path, text))
     assert info.value.key == "plant.P"
@@ -153,7 +159,8 @@ def test_flowsheet_connections_are_checked(tmp_path, cases):
     with pytest.raises(StudyFileError) as info:
         load_study(write(tmp_path, text))
     assert info.value.key == "connections[3].to"
-    assert "'QRX'" in str(info.value) and "inputs" in str(info.value)
+    assert "'QRX'" in str(info.value)
+    assert "inputs" in str(info.value)
     text = src.read_text().replace('from = "HPC.QCH"', 'from = "HCP.QCH"')
     with pytest.raises(StudyFileError, match="did you mean 'HPC'"):
         load_study(write(tmp_path, text))
@@ -170,7 +177,9 @@ def test_engine_validation_errors_also_point_at_the_key(tmp_path):
 def test_relative_model_paths_resolve_against_the_file(tmp_path):
     sub = tmp_path / "d"
     sub.mkdir()
-    text = BASE.replace('model = "pg_cstr"', 'model = "models/r.fmu"').replace('adapter = "python"', 'adapter = "fmu"')
+    text = BASE.replace('model = "pg_cstr"', 'model = "models/r.fmu"').replace(
+        'adapter = "python"', 'adapter = "fmu"'
+    )
     s = load_study(write(sub, text))
     assert s.model == str((sub / "models" / "r.fmu").resolve())
 
@@ -215,7 +224,8 @@ def test_model_file_from_cases_block(tmp_path, cases):
     p = tmp_path / "lv.json"
     p.write_text(json.dumps(cases["lv_column"]))
     block = load_model_file(p)
-    assert block["mvs"] == ["L", "V"] and block["dvs"] == ["F", "xF"]
+    assert block["mvs"] == ["L", "V"]
+    assert block["dvs"] == ["F", "xF"]
     assert block["ranges"] == {k: float(v) for k, v in cases["lv_column"]["ranges"].items()}
 
 

@@ -51,10 +51,14 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
     unit = a.time_unit
     if "dc_map" in kinds and a.dc_map and a.dynamic:
         if a.directions_deg is not None:
-            fig = plots.plot_dc_map(a.w, a.directions_deg, a.dc_map, time_unit=unit,
-                                    title=f"{a.name}: disturbance cost per MV")
-            figs["dc_map"] = ("Disturbance-cost maps: scaled |u| of each MV over log10 w and disturbance "
-                              "direction phi (d = [cos phi, sin phi]); the bold black line is DC = 1", fig)
+            fig = plots.plot_dc_map(
+                a.w, a.directions_deg, a.dc_map, time_unit=unit, title=f"{a.name}: disturbance cost per MV"
+            )
+            figs["dc_map"] = (
+                "Disturbance-cost maps: scaled |u| of each MV over log10 w and disturbance "
+                "direction phi (d = [cos phi, sin phi]); the bold black line is DC = 1",
+                fig,
+            )
         else:
             curves = {}
             for mv, z in a.dc_map.items():
@@ -64,12 +68,29 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             fig = plots.plot_dc_curves(a.w, curves, time_unit=unit, title=f"{a.name}: disturbance cost")
             figs["dc_map"] = ("Disturbance cost of each MV against frequency (dashed: DC = 1)", fig)
     if "drga" in kinds and a.drga is not None:
-        fig = plots.plot_drga(a.w, a.drga, a.controlled, a.mvs, time_unit=unit, pairing=a.pairing,
-                              title=f"{a.name}: dynamic RGA")
-        figs["drga"] = ("Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold", fig)
-    if "dynamics" in kinds and a.dynamics is not None and {"tau_heuristic", "tau_identified"} <= set(a.dynamics):
+        fig = plots.plot_drga(
+            a.w,
+            a.drga,
+            a.controlled,
+            a.mvs,
+            time_unit=unit,
+            pairing=a.pairing,
+            title=f"{a.name}: dynamic RGA",
+        )
+        figs["drga"] = (
+            "Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold",
+            fig,
+        )
+    if (
+        "dynamics" in kinds
+        and a.dynamics is not None
+        and {"tau_heuristic", "tau_identified"} <= set(a.dynamics)
+    ):
         fig = plots.plot_dynamics_comparison(a.dynamics, title=f"{a.name}: heuristic vs identified dynamics")
-        figs["dynamics"] = ("Time constants and dead times: heuristic (from holdups) vs identified (steps)", fig)
+        figs["dynamics"] = (
+            "Time constants and dead times: heuristic (from holdups) vs identified (steps)",
+            fig,
+        )
     return figs
 
 
@@ -114,11 +135,15 @@ def write_report(
         figs = {}
         analysis.notes.append("figures not drawn: matplotlib is not installed (pip install 'crbridge[plot]')")
     if figs:
-        from crbridge.plots import figure_to_base64, save_figure
+        import base64
+
+        from crbridge.plots import figure_png
 
         for name, (caption, fig) in figs.items():
-            paths[name] = save_figure(fig, out / f"{name}.png", dpi=dpi)
-            embedded[name] = (caption, figure_to_base64(fig))
+            png = figure_png(fig, dpi=dpi)  # rendered once: the file and the HTML share the bytes
+            paths[name] = out / f"{name}.png"
+            paths[name].write_bytes(png)
+            embedded[name] = (caption, base64.b64encode(png).decode("ascii"))
     summary = out / "summary.json"
     summary.write_text(json.dumps(_clean(analysis.to_dict()), indent=1), encoding="utf-8")
     paths["summary"] = summary

@@ -76,7 +76,8 @@ class Analysis:
         """One line: sizes, frequency range and whether dynamics were used."""
         dyn = (
             f"dynamic model, w = {fmt_num(self.w[0])}-{fmt_num(self.w[-1])} rad/{self.time_unit}"
-            if self.dynamic else "steady-state gains only (no dynamics)"
+            if self.dynamic
+            else "steady-state gains only (no dynamics)"
         )
         return (
             f"{len(self.controlled)} controlled outputs ({', '.join(self.controlled)}), {len(self.mvs)} MVs "
@@ -94,7 +95,11 @@ class Analysis:
         lines += ["", "Scaled steady-state gains P(0):", text_table(self.gains)]
         if self.gains_d is not None:
             lines += ["", "Scaled steady-state gains Pd(0):", text_table(self.gains_d)]
-        lines += ["", f"RGA (steady state), condition number {self.condition_number:.4g}:", text_table(self.rga)]
+        lines += [
+            "",
+            f"RGA (steady state), condition number {self.condition_number:.4g}:",
+            text_table(self.rga),
+        ]
         if self.pairings is not None:
             lines += ["", "Pairings (best first):", text_table(self.pairings.head(6))]
         if self.tuning is not None:
@@ -109,6 +114,7 @@ class Analysis:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for ``--json``: verdicts, tables (as nested dicts) and key numbers."""
+
         def tab(df: pd.DataFrame | None) -> Any:
             if df is None:
                 return None
@@ -145,6 +151,7 @@ class Analysis:
 
 def json_frame(df: pd.DataFrame) -> dict[str, Any]:
     """DataFrame -> ``{"index": [...], "columns": [...], "data": [[...]]}`` with NaN as None."""
+
     def clean(v: Any) -> Any:
         if isinstance(v, (float, np.floating)):
             return None if not math.isfinite(float(v)) else float(v)
@@ -162,7 +169,9 @@ def json_frame(df: pd.DataFrame) -> dict[str, Any]:
 
 
 # --- FOPDT of one element (for IMC-PI) --------------------------------------------------------------
-def fopdt_of(model: Any, output: str, input_: str, w: np.ndarray | None = None) -> tuple[float, float, float, str]:
+def fopdt_of(
+    model: Any, output: str, input_: str, w: np.ndarray | None = None
+) -> tuple[float, float, float, str]:
     """First order plus dead time (Kp, tau, theta) of one element of a plant, for IMC-PI tuning.
 
     A :class:`~crbridge.lti.TransferMatrix` element with one lag is taken as it is; with several
@@ -330,7 +339,9 @@ def analyse(
     K = np.asarray(P.gain_matrix(), dtype=float)
     Kc = K[[outputs.index(c) for c in ctrl]]
     gains = pd.DataFrame(K, index=outputs, columns=mvs)
-    gains_d = pd.DataFrame(np.asarray(Pd.gain_matrix(), dtype=float), index=outputs, columns=dvs) if dvs else None
+    gains_d = (
+        pd.DataFrame(np.asarray(Pd.gain_matrix(), dtype=float), index=outputs, columns=dvs) if dvs else None
+    )
     gains_c = pd.DataFrame(Kc, index=ctrl, columns=mvs)
 
     lam0 = rga(gains_c)
@@ -388,7 +399,8 @@ def analyse(
         mag = np.asarray(np.abs(cost.u[0]), dtype=float)  # (ndir, nu), steady state
         data = {f"|u| {m}": mag[:, k] for k, m in enumerate(mvs)}
         data["DC (" + ("2-norm" if norm == 2 else "inf-norm") + ")"] = np.asarray(
-            np.linalg.norm(mag, axis=1) if norm == 2 else mag.max(axis=1), dtype=float)
+            np.linalg.norm(mag, axis=1) if norm == 2 else mag.max(axis=1), dtype=float
+        )
         dc_steady = pd.DataFrame(data, index=pd.Index(labels, name="direction"))
         if phi is not None and len(phi) > 13:  # keep the steady table readable: every 15 deg
             keep = np.isin(np.round(phi, 6), np.arange(0, 181, 15))
@@ -407,21 +419,33 @@ def analyse(
             for k, mv in enumerate(mvs):
                 for n, lab in enumerate(labels):
                     dist_name = lab if len(dvs) == 1 else f"d = {lab}"
-                    saturation.append(saturation_verdict_1d(mv, w, uw[:, n, k], disturbance=dist_name,
-                                                            time_unit=time_unit))
+                    saturation.append(
+                        saturation_verdict_1d(mv, w, uw[:, n, k], disturbance=dist_name, time_unit=time_unit)
+                    )
         sat_table = pd.DataFrame(
-            [{"MV": s.mv, "disturbance": s.disturbance or "all directions", "max DC": s.max_dc,
-              "saturates": s.saturates, "onset w": s.w_onset,
-              "at steady state": any(r.steady_state for r in s.ranges),
-              "directions (deg)": "; ".join(
-                  f"{r.phi_from_deg:g}-{r.phi_to_deg:g}" for r in s.ranges) if phi is not None else ""}
-             for s in saturation]
+            [
+                {
+                    "MV": s.mv,
+                    "disturbance": s.disturbance or "all directions",
+                    "max DC": s.max_dc,
+                    "saturates": s.saturates,
+                    "onset w": s.w_onset,
+                    "at steady state": any(r.steady_state for r in s.ranges),
+                    "directions (deg)": "; ".join(f"{r.phi_from_deg:g}-{r.phi_to_deg:g}" for r in s.ranges)
+                    if phi is not None
+                    else "",
+                }
+                for s in saturation
+            ]
         ).set_index("MV")
         if uncontrolled_names:
             off = uncontrolled_offset(P, Pd, ctrl, D)
             vals = np.asarray(off, dtype=float).reshape(len(D), len(uncontrolled_names))
-            uncontrolled = pd.DataFrame(vals, index=pd.Index(labels, name="direction"),
-                                        columns=[f"change of {o}" for o in uncontrolled_names])
+            uncontrolled = pd.DataFrame(
+                vals,
+                index=pd.Index(labels, name="direction"),
+                columns=[f"change of {o}" for o in uncontrolled_names],
+            )
             if dc_steady is not None and len(dc_steady) < len(uncontrolled):
                 uncontrolled = uncontrolled.loc[dc_steady.index]
         if not dynamic:
@@ -430,16 +454,56 @@ def analyse(
             saturation = [replace(s, steady_only=True) for s in saturation]
 
     notes = [*notes, *tnotes]
-    verdicts = _verdicts(pairing, lambdas, lam0, ni, cn, saturation, tuning, drga_vals, w, ctrl, mvs,
-                         dynamic, time_unit, bool(dvs))
+    verdicts = _verdicts(
+        pairing,
+        lambdas,
+        lam0,
+        ni,
+        cn,
+        saturation,
+        tuning,
+        drga_vals,
+        w,
+        ctrl,
+        mvs,
+        dynamic,
+        time_unit,
+        bool(dvs),
+    )
     return Analysis(
-        name=name, outputs=outputs, mvs=mvs, dvs=dvs, time_unit=time_unit, gains=gains, gains_d=gains_d,
-        rga=lam0, condition_number=cn, pairings=pair_table, pairing=pairing, niederlinski=ni,
-        tuning=tuning, w=w, drga=drga_vals, directions_deg=phi, direction_vectors=D, dc_map=dc_map,
-        dc_steady=dc_steady, saturation=saturation, saturation_table=sat_table, uncontrolled=uncontrolled,
-        dynamics=dynamics_table, diagnostics=diagnostics, gains_unscaled=gains_unscaled,
-        gains_d_unscaled=gains_d_unscaled, ranges=dict(ranges or {}), dynamic=dynamic, verdicts=verdicts,
-        notes=list(notes), provenance=dict(provenance or {}), tuning_caption=tcap, controlled=ctrl,
+        name=name,
+        outputs=outputs,
+        mvs=mvs,
+        dvs=dvs,
+        time_unit=time_unit,
+        gains=gains,
+        gains_d=gains_d,
+        rga=lam0,
+        condition_number=cn,
+        pairings=pair_table,
+        pairing=pairing,
+        niederlinski=ni,
+        tuning=tuning,
+        w=w,
+        drga=drga_vals,
+        directions_deg=phi,
+        direction_vectors=D,
+        dc_map=dc_map,
+        dc_steady=dc_steady,
+        saturation=saturation,
+        saturation_table=sat_table,
+        uncontrolled=uncontrolled,
+        dynamics=dynamics_table,
+        diagnostics=diagnostics,
+        gains_unscaled=gains_unscaled,
+        gains_d_unscaled=gains_d_unscaled,
+        ranges=dict(ranges or {}),
+        dynamic=dynamic,
+        verdicts=verdicts,
+        notes=list(notes),
+        provenance=dict(provenance or {}),
+        tuning_caption=tcap,
+        controlled=ctrl,
     )
 
 
@@ -480,8 +544,14 @@ def _direction_labels(phi: np.ndarray | None, D: np.ndarray, dvs: list[str]) -> 
     return ["[" + ", ".join(f"{x:g}" for x in row) + "]" for row in D]
 
 
-def _tuning(Pc: Any, pairing: Mapping[str, str], options: Any, ranges: Mapping[str, float], w: np.ndarray,
-            dynamic: bool) -> tuple[pd.DataFrame | None, str, list[str]]:
+def _tuning(
+    Pc: Any,
+    pairing: Mapping[str, str],
+    options: Any,
+    ranges: Mapping[str, float],
+    w: np.ndarray,
+    dynamic: bool,
+) -> tuple[pd.DataFrame | None, str, list[str]]:
     """IMC-PI table of the paired loops (METHODS.md section 8) and notes about how it was obtained."""
     from crbridge import imc_pi
     from crbridge.errors import ValidationError
@@ -506,8 +576,10 @@ def _tuning(Pc: Any, pairing: Mapping[str, str], options: Any, ranges: Mapping[s
             lv = lam.get(f"{y}-{u}", lam.get(y)) if isinstance(lam, dict) else lam
             tv = tau_cl
             if (lv is None and tv is None and theta <= 0) or (tau <= 0 and theta <= 0):
-                notes.append(f"loop {y}-{u}: no IMC-PI tuning: no dead time, so lambda = 2 theta is 0; "
-                             "give analysis.closed_loop_tau or analysis.lambda")
+                notes.append(
+                    f"loop {y}-{u}: no IMC-PI tuning: no dead time, so lambda = 2 theta is 0; "
+                    "give analysis.closed_loop_tau or analysis.lambda"
+                )
                 continue
             res = imc_pi(Element(k=k, tau=(tau,) if tau > 0 else (), theta=theta), lam=lv, tau_cl=tv)
             d = res.to_dict()
@@ -522,11 +594,16 @@ def _tuning(Pc: Any, pairing: Mapping[str, str], options: Any, ranges: Mapping[s
     table["Kc (MV units)"] = [
         float(table.loc[lp, "Kc"]) * float(ranges.get(lp.split("-", 1)[1], 1.0)) for lp in loops
     ]
-    keep = [c for c in ("Kp", "tau", "theta", "lambda", "Kc", "tau_i", "Kc (MV units)", "action",
-                        "approximation") if c in table.columns]
-    cap = ("IMC-PI (Rivera et al., METHODS.md section 8): tau_i = tau + theta/2, Kc = tau_i/(Kp lambda), "
-           "lambda = max(2 theta, closed-loop tau) unless given; Kc in scaled MV units (fraction of the "
-           "allowed change) per output unit, and in MV model units")
+    keep = [
+        c
+        for c in ("Kp", "tau", "theta", "lambda", "Kc", "tau_i", "Kc (MV units)", "action", "approximation")
+        if c in table.columns
+    ]
+    cap = (
+        "IMC-PI (Rivera et al., METHODS.md section 8): tau_i = tau + theta/2, Kc = tau_i/(Kp lambda), "
+        "lambda = max(2 theta, closed-loop tau) unless given; Kc in scaled MV units (fraction of the "
+        "allowed change) per output unit, and in MV model units"
+    )
     return table[keep], cap, notes
 
 
@@ -544,10 +621,22 @@ def _as_mapping(res: Any) -> dict[str, Any]:
     return dict(vars(res))
 
 
-def _verdicts(pairing: Mapping[str, str], lambdas: Mapping[str, float], lam0: pd.DataFrame, ni: float | None,
-              cn: float, saturation: list[SaturationVerdict], tuning: pd.DataFrame | None, drga_vals: np.ndarray | None,
-              w: np.ndarray, ctrl: list[str], mvs: list[str], dynamic: bool, time_unit: str,
-              has_dv: bool) -> list[str]:
+def _verdicts(
+    pairing: Mapping[str, str],
+    lambdas: Mapping[str, float],
+    lam0: pd.DataFrame,
+    ni: float | None,
+    cn: float,
+    saturation: list[SaturationVerdict],
+    tuning: pd.DataFrame | None,
+    drga_vals: np.ndarray | None,
+    w: np.ndarray,
+    ctrl: list[str],
+    mvs: list[str],
+    dynamic: bool,
+    time_unit: str,
+    has_dv: bool,
+) -> list[str]:
     out = []
     if len(ctrl) > 1:
         out.append(pairing_sentence(pairing, lambdas, ctrl, mvs))
@@ -560,9 +649,14 @@ def _verdicts(pairing: Mapping[str, str], lambdas: Mapping[str, float], lam0: pd
     if big:
         out.append(f"large relative gains {', '.join(big)}: sensitive to model error")
     if ni is not None:
-        out.append(f"Niederlinski index {fmt_num(ni, 3)}" + (
-            ": the pairing is unstable with integral action" if ni < 0 else " (> 0: stable with integral action)"
-        ))
+        out.append(
+            f"Niederlinski index {fmt_num(ni, 3)}"
+            + (
+                ": the pairing is unstable with integral action"
+                if ni < 0
+                else " (> 0: stable with integral action)"
+            )
+        )
     out.append(f"condition number of the scaled gains {fmt_num(cn, 3)}")
     if drga_vals is not None:
         out.extend(_drga_verdicts(drga_vals, w, ctrl, mvs, pairing, time_unit))
@@ -571,7 +665,7 @@ def _verdicts(pairing: Mapping[str, str], lambdas: Mapping[str, float], lam0: pd
     if has_dv and saturation and not any(s.saturates for s in saturation):
         span = f"over {fmt_num(w[0])}-{fmt_num(w[-1])} rad/{time_unit}" if dynamic else "at steady state"
         out.append(f"no MV saturates for any disturbance direction {span}")
-    for loop, row in (tuning.iterrows() if tuning is not None else ()):
+    for loop, row in tuning.iterrows() if tuning is not None else ():
         out.append(
             f"{loop}: Kc = {fmt_num(row['Kc'], 3)}, tau_i = {fmt_num(row['tau_i'], 3)} {time_unit} "
             f"(lambda = {fmt_num(row['lambda'], 3)} {time_unit}, {row['action']} acting)"
@@ -579,8 +673,14 @@ def _verdicts(pairing: Mapping[str, str], lambdas: Mapping[str, float], lam0: pd
     return out
 
 
-def _drga_verdicts(drga_vals: np.ndarray, w: np.ndarray, ctrl: list[str], mvs: list[str],
-                   pairing: Mapping[str, str], time_unit: str) -> list[str]:
+def _drga_verdicts(
+    drga_vals: np.ndarray,
+    w: np.ndarray,
+    ctrl: list[str],
+    mvs: list[str],
+    pairing: Mapping[str, str],
+    time_unit: str,
+) -> list[str]:
     """Say where an unpaired element dominates its paired one on the DRGA."""
     out = []
     for i, y in enumerate(ctrl):

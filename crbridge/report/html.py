@@ -40,10 +40,12 @@ figcaption { color: #555; font-size: 0.9em; }
 def _table(df: pd.DataFrame | None, digits: int = 4, caption: str | None = None) -> str:
     if df is None or df.empty:
         return ""
+
     def fmt(x: object) -> str:
         if isinstance(x, (float, np.floating)):
             return "" if not np.isfinite(x) else f"{x:.{digits}g}"
         return html.escape(str(x))
+
     body = pd.DataFrame(df).map(fmt).to_html(escape=False, border=0, classes="data", na_rep="")
     cap = f"<p class='sub'>{html.escape(caption)}</p>" if caption else ""
     return cap + body
@@ -84,20 +86,31 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
     if a.gains_unscaled is not None:
         parts.append(_table(a.gains_unscaled, caption="Unscaled P(0), model units"))
     parts.append("<h2>Relative gain array and pairing</h2>")
-    parts.append(_table(a.rga, caption=f"Steady-state RGA (condition number of scaled P(0): "
-                                       f"{a.condition_number:.4g})"))
+    parts.append(
+        _table(a.rga, caption=f"Steady-state RGA (condition number of scaled P(0): {a.condition_number:.4g})")
+    )
     parts.append(_table(a.pairings, caption="Candidate pairings, best first"))
     parts.append("<h2>IMC-PI tuning</h2>")
     parts.append(_table(a.tuning, caption=a.tuning_caption))
     if a.dc_steady is not None:
         parts.append("<h2>Disturbance cost</h2>")
-        parts.append(_table(a.dc_steady, caption="Steady-state DC and per-MV |u| for each disturbance "
-                                                 "direction (scaled; > 1 means the MV saturates)"))
+        parts.append(
+            _table(
+                a.dc_steady,
+                caption="Steady-state DC and per-MV |u| for each disturbance "
+                "direction (scaled; > 1 means the MV saturates)",
+            )
+        )
         parts.append(_table(a.saturation_table, caption="Where each MV saturates on the DC map"))
     if a.uncontrolled is not None:
         parts.append("<h2>Uncontrolled outputs</h2>")
-        parts.append(_table(a.uncontrolled, caption="Steady-state offset of the uncontrolled outputs with "
-                                                    "the controlled ones held perfectly"))
+        parts.append(
+            _table(
+                a.uncontrolled,
+                caption="Steady-state offset of the uncontrolled outputs with "
+                "the controlled ones held perfectly",
+            )
+        )
     if a.dynamics is not None:
         parts.append("<h2>Dynamics: heuristic vs identified</h2>")
         parts.append(_table(a.dynamics))
@@ -111,8 +124,10 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
         parts.append(_table(a.diagnostics))
     if a.provenance:
         parts.append("<h2>Provenance</h2><table>")
-        parts += [f"<tr><th>{esc(str(k))}</th><td style='text-align:left'>{esc(str(v))}</td></tr>"
-                  for k, v in a.provenance.items()]
+        parts += [
+            f"<tr><th>{esc(str(k))}</th><td style='text-align:left'>{esc(str(v))}</td></tr>"
+            for k, v in a.provenance.items()
+        ]
         parts.append("</table>")
     parts.append("</body></html>")
     return "\n".join(p for p in parts if p)

@@ -119,7 +119,7 @@ def resolve_model_ref(ref: str | None, log: Callable[[str], None] | None = None)
         if ref.startswith(prefix):
             from crbridge_fmus.build import build_fmu
 
-            name = ref[len(prefix):]
+            name = ref[len(prefix) :]
             path = build_fmu(name, version)
             if log is not None:
                 log(f"using the bundled FMU {name} (FMI {version}.0): {path}")
@@ -169,8 +169,9 @@ def _overrides(study: Any, part: str | None = None) -> dict[tuple[str, str], dic
     return out
 
 
-def _filter_overrides(ov: dict[tuple[str, str], dict[str, Any]], outputs: list[str], inputs: list[str]
-                      ) -> dict[tuple[str, str], dict[str, Any]]:
+def _filter_overrides(
+    ov: dict[tuple[str, str], dict[str, Any]], outputs: list[str], inputs: list[str]
+) -> dict[tuple[str, str], dict[str, Any]]:
     res = {}
     for (o, i), v in ov.items():
         targets = [(o, x) for x in inputs] if i == "*" else [(o, i)]
@@ -204,17 +205,22 @@ def build_plant(study: Any, result: Any) -> tuple[Any, Any, bool, list[str], Any
     holdups = dict(result.holdups or {})
     gains = pd.concat([result.P[mvs], result.Pd[dvs]], axis=1) if dvs else result.P[mvs]
     if not study.heuristics.enabled or not holdups:
-        why = "heuristics are disabled" if not study.heuristics.enabled else "the model reports no holdup data"
+        why = (
+            "heuristics are disabled" if not study.heuristics.enabled else "the model reports no holdup data"
+        )
         notes.append(f"steady-state analysis only: {why}; frequency-dependent measures are flat")
         P, Pd = result.plant(drop_failed=True)
         return P, Pd, False, notes, None
     overrides = _filter_overrides(_overrides(study), cvs, mvs + dvs)
     if len(holdups) == 1:
-        (hname, holdup), = holdups.items()
-        model = part_model(gains, holdup, overrides=overrides or None, time_unit=unit,
-                           roles=study.heuristics.roles or None)
-        notes.append(f"dynamics from the holdup {hname!r} ({type(holdup).__name__}) by the METHODS.md "
-                     "section 5 heuristics")
+        ((hname, holdup),) = holdups.items()
+        model = part_model(
+            gains, holdup, overrides=overrides or None, time_unit=unit, roles=study.heuristics.roles or None
+        )
+        notes.append(
+            f"dynamics from the holdup {hname!r} ({type(holdup).__name__}) by the METHODS.md "
+            "section 5 heuristics"
+        )
         notes.extend(_defaults_notes(holdup))
     else:
         per_output = getattr(study.heuristics, "output_holdups", None) or {}
@@ -251,8 +257,13 @@ def _defaults_notes(holdup: Any) -> list[str]:
     return [f"heuristic default: {k}: {v}" for k, v in defaults.items()]
 
 
-def _series_model(gains: pd.DataFrame, holdups: dict[str, Any], per_output: dict[str, list[str]],
-                  overrides: dict[tuple[str, str], dict[str, Any]], unit: str) -> Any:
+def _series_model(
+    gains: pd.DataFrame,
+    holdups: dict[str, Any],
+    per_output: dict[str, list[str]],
+    overrides: dict[tuple[str, str], dict[str, Any]],
+    unit: str,
+) -> Any:
     from crbridge.heuristics import VesselDynamics, dynamics_from_holdup
     from crbridge.lti import Element, TransferMatrix
 
@@ -266,7 +277,10 @@ def _series_model(gains: pd.DataFrame, holdups: dict[str, Any], per_output: dict
                 raise ValidationError(msg, key=f"heuristics.output_holdups.{out}", value=h)
             dyn = dynamics_from_holdup(holdups[h])
             if not isinstance(dyn, VesselDynamics):
-                msg = f"heuristics.output_holdups.{out}: {h!r} is not a vessel; use parts for columns/exchangers"
+                msg = (
+                    f"heuristics.output_holdups.{out}: {h!r} is not a vessel; "
+                    "use parts for columns and exchangers"
+                )
                 raise ValidationError(msg, key=f"heuristics.output_holdups.{out}", value=h)
             if dyn.tau:
                 taus.append(float(dyn.tau))
@@ -275,8 +289,14 @@ def _series_model(gains: pd.DataFrame, holdups: dict[str, Any], per_output: dict
         for inp in gains.columns:
             o = overrides.get((out, inp), {})
             tau = o.get("tau", taus)
-            row.append(Element(k=float(gains.loc[out, inp]), tau=tuple(np.atleast_1d(tau).tolist()),
-                               theta=float(o.get("theta", theta)), lead=tuple(np.atleast_1d(o.get("lead", [])))))
+            row.append(
+                Element(
+                    k=float(gains.loc[out, inp]),
+                    tau=tuple(np.atleast_1d(tau).tolist()),
+                    theta=float(o.get("theta", theta)),
+                    lead=tuple(np.atleast_1d(o.get("lead", []))),
+                )
+            )
         rows.append(row)
     return TransferMatrix(rows, inputs=list(gains.columns), outputs=list(gains.index), time_unit=unit)
 
@@ -299,7 +319,9 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
             notes.append(f"part {spec.name!r}: no holdup data, steady-state gains only")
             parts[spec.name] = part_model(pres, None, default={"tau": [], "theta": 0.0}, overrides=ov or None)
         else:
-            parts[spec.name] = part_model(pres, hold, overrides=ov or None, roles=study.heuristics.roles or None)
+            parts[spec.name] = part_model(
+                pres, hold, overrides=ov or None, roles=study.heuristics.roles or None
+            )
             notes.extend(f"part {spec.name!r}: {n}" for n in _defaults_notes(hold))
     fs = Flowsheet(
         parts=parts,
@@ -329,8 +351,14 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
     try:
         if nominal:
             session.set_values(nominal)
-        ident = identify(session, list(heuristic.inputs), list(heuristic.outputs), steps=0.01,
-                         t_final=float(horizon), n_points=201)
+        ident = identify(
+            session,
+            list(heuristic.inputs),
+            list(heuristic.outputs),
+            steps=0.01,
+            t_final=float(horizon),
+            n_points=201,
+        )
     finally:
         session.close()
     table = compare_dynamics(heuristic, ident)
@@ -338,7 +366,9 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
     off = table[table["off"]]
     if not off.empty:
         pairs = ", ".join(f"{o}-{i}" for o, i in off.index)
-        notes.append(f"heuristic dynamics differ from the identified ones by more than a factor of 2 for {pairs}")
+        notes.append(
+            f"heuristic dynamics differ from the identified ones by more than a factor of 2 for {pairs}"
+        )
     else:
         notes.append("heuristic dynamics agree with the identified ones within a factor of 2 for every pair")
     return table, notes
@@ -413,9 +443,18 @@ def run_study_file(
             dyn_table, n2 = _identified_table(study, heuristic, log)
             notes.extend(n2)
     analysis = analyse(
-        P, Pd, study.analysis, name=study.name, ranges=study.ranges(), dynamic=dynamic,
-        dynamics_table=dyn_table, diagnostics=diag, gains_unscaled=gains_u, gains_d_unscaled=gains_du,
-        notes=notes, provenance=provenance,
+        P,
+        Pd,
+        study.analysis,
+        name=study.name,
+        ranges=study.ranges(),
+        dynamic=dynamic,
+        dynamics_table=dyn_table,
+        diagnostics=diag,
+        gains_unscaled=gains_u,
+        gains_d_unscaled=gains_du,
+        notes=notes,
+        provenance=provenance,
     )
     if failed:
         analysis.verdicts.insert(0, "incomplete study: runs failed for " + "; ".join(failed))
@@ -427,19 +466,27 @@ def write_report(analysis: Analysis, out_dir: Path, study: Any) -> dict[str, Pat
     """Write the report with the study's report options (figures, HTML, dpi)."""
     from crbridge.report import write_report as _write
 
-    return _write(analysis, out_dir, figures=study.report.figures, html=study.report.html, dpi=study.report.dpi)
+    return _write(
+        analysis, out_dir, figures=study.report.figures, html=study.report.html, dpi=study.report.dpi
+    )
 
 
 def _has_dynamics(P: Any) -> bool:
     try:
-        return any(el.tau or el.theta or el.lead or el.second_order or el.num is not None
-                   for row in P.elements for el in row)
+        return any(
+            el.tau or el.theta or el.lead or el.second_order or el.num is not None
+            for row in P.elements
+            for el in row
+        )
     except AttributeError:
         return True
 
 
 def analyse_model_file(path: str | Path) -> Analysis:
-    """The analysis of a linear-model file (``crbridge analyse``), see :func:`crbridge.studyfile.load_model_file`."""
+    """The analysis of a linear-model file (``crbridge analyse``).
+
+    See :func:`crbridge.studyfile.load_model_file` for the file format.
+    """
     from crbridge.lti import TransferMatrix
     from crbridge.studyfile import AnalysisOptions, load_model_file
 
@@ -447,8 +494,11 @@ def analyse_model_file(path: str | Path) -> Analysis:
     unit = block["analysis"].get("time_unit", "min")
     try:
         P = TransferMatrix(block["P"], inputs=block["mvs"], outputs=block["outputs"], time_unit=unit)
-        Pd = (TransferMatrix(block["Pd"], inputs=block["dvs"], outputs=block["outputs"], time_unit=unit)
-              if block.get("Pd") is not None and block["dvs"] else None)
+        Pd = (
+            TransferMatrix(block["Pd"], inputs=block["dvs"], outputs=block["outputs"], time_unit=unit)
+            if block.get("Pd") is not None and block["dvs"]
+            else None
+        )
     except ValidationError as exc:
         msg = f"invalid model file {str(path)!r}: {exc}"
         raise StudyFileError(msg, file=Path(path), key="P", line=None) from None
@@ -509,9 +559,11 @@ def demo(
 def _demo_text(data: dict[str, Any], use_python: bool) -> str:
     if not use_python:
         return DEMO_STUDY
-    text = DEMO_STUDY.replace('model = "bundled-fmu:pg_cstr"          # the project\'s own FMU, built with gcc on '
-                              'first use\nadapter = "fmu"', 'model = "pg_cstr"                      # the Python '
-                              'model of the same equations\nadapter = "python"')
+    text = DEMO_STUDY.replace(
+        'model = "bundled-fmu:pg_cstr"          # the project\'s own FMU, built with gcc on '
+        'first use\nadapter = "fmu"',
+        'model = "pg_cstr"                      # the Python model of the same equations\nadapter = "python"',
+    )
     text = text.replace('name = "PG CSTR (FMU)"', 'name = "PG CSTR (Python model)"')
     start = text.index("[adapter_options]")
     end = text.index("[[manipulated]]")

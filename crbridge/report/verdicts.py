@@ -100,12 +100,14 @@ class SaturationVerdict:
 
     def __str__(self) -> str:
         unit = f"rad/{self.time_unit}"
-        span = "at steady state" if self.steady_only else f"over {fmt_num(self.w_min)}-{fmt_num(self.w_max)} {unit}"
+        span = (
+            "at steady state"
+            if self.steady_only
+            else f"over {fmt_num(self.w_min)}-{fmt_num(self.w_max)} {unit}"
+        )
         if not self.ranges:
             what = f"for {self.disturbance}" if self.disturbance else "for all disturbance directions"
-            return (
-                f"{self.mv} stays within its allowed change {what} {span} (max DC {fmt_num(self.max_dc)})"
-            )
+            return f"{self.mv} stays within its allowed change {what} {span} (max DC {fmt_num(self.max_dc)})"
         parts = []
         for r in self.ranges:
             if self.disturbance:
@@ -201,8 +203,12 @@ def saturation_verdict(
             refined.append(r)
     refined.sort(key=lambda r: (not r.steady_state, r.phi_from_deg))
     return SaturationVerdict(
-        mv=str(mv), max_dc=float(np.nanmax(z)), w_min=float(w[0]), w_max=float(w[-1]),
-        time_unit=time_unit, ranges=tuple(refined),
+        mv=str(mv),
+        max_dc=float(np.nanmax(z)),
+        w_min=float(w[0]),
+        w_max=float(w[-1]),
+        time_unit=time_unit,
+        ranges=tuple(refined),
     )
 
 
@@ -233,7 +239,12 @@ def saturation_verdict_1d(
     z = np.asarray(dc, dtype=float)
     v = saturation_verdict(mv, w, [0.0], z[None, :], time_unit=time_unit)
     return SaturationVerdict(
-        mv=v.mv, max_dc=v.max_dc, w_min=v.w_min, w_max=v.w_max, time_unit=time_unit, ranges=v.ranges,
+        mv=v.mv,
+        max_dc=v.max_dc,
+        w_min=v.w_min,
+        w_max=v.w_max,
+        time_unit=time_unit,
+        ranges=v.ranges,
         disturbance=disturbance,
     )
 
@@ -244,7 +255,7 @@ def pairing_sentence(
     outputs: Sequence[str] | None = None,
     inputs: Sequence[str] | None = None,
 ) -> str:
-    """"pair xD-L, xB-V; lambda11 = 1.8" from a pairing and the steady-state relative gains.
+    """ "pair xD-L, xB-V; lambda11 = 1.8" from a pairing and the steady-state relative gains.
 
     Parameters
     ----------

@@ -1,0 +1,38 @@
+"""A deliberately slow Python model for the CLI interrupt/resume tests (tests/test_cli.py).
+
+``y = G u`` with known gains; every evaluation sleeps ``CRB_SLOW_SECONDS`` (default 0.25 s) and
+appends one line to the file named by ``CRB_CALL_LOG`` (when set), so a test can interrupt a run
+with a real SIGINT and count how many evaluations the resumed run needed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+from crbridge_python.model import ExplicitModel, var
+
+#: gains: rows (y1, y2), columns (u1, u2, d1, d2)
+G = np.array([[2.0, 1.0, 0.5, 0.2], [1.0, 3.0, 0.1, 0.4]])
+
+
+class SlowLinear(ExplicitModel):
+    """Two outputs, two MVs, two DVs; a linear explicit model that takes its time."""
+
+    inputs = (
+        var("u1", "", 1.0, -10.0, 10.0),
+        var("u2", "", 1.0, -10.0, 10.0),
+        var("d1", "", 0.0, -10.0, 10.0),
+        var("d2", "", 0.0, -10.0, 10.0),
+    )
+    outputs = (var("y1", ""), var("y2", ""))
+
+    def h(self, u: np.ndarray) -> np.ndarray:
+        """``G u`` after a pause."""
+        time.sleep(float(os.environ.get("CRB_SLOW_SECONDS", "0.25")))
+        log = os.environ.get("CRB_CALL_LOG")
+        if log:
+            with open(log, "a", encoding="utf-8") as fh:
+                fh.write(" ".join(f"{x:.12g}" for x in u) + "\n")
+        return G @ np.asarray(u, dtype=float)
