@@ -606,14 +606,14 @@ class PythonSession(Session):
                         f"expected ({self._nx},) for states {[v.name for v in self._st]}"
                     )
                     raise ModelError(msg, adapter="python")
-                if not np.all(np.isfinite(f0)):
+                if not np.isfinite(f0).all():
                     msg = (
                         f"model {type(model).__name__} returned non-finite residuals {f0.tolist()} at "
                         f"the starting state {dict(zip(self._state_names(), x0.tolist(), strict=True))} "
                         f"and inputs {self._inputs_dict()}"
                     )
                     raise ModelError(msg, adapter="python", inputs=self._inputs_dict())
-                best_norm = float(np.max(np.abs(f0))) if self._nx else 0.0
+                best_norm = float(np.abs(f0).max()) if self._nx else 0.0
                 if best_norm <= ftol:
                     method, message = "warm-start", "starting point already satisfies ftol"
                 else:
@@ -635,8 +635,8 @@ class PythonSession(Session):
                             iterations += its
                             fx = np.asarray(model.f(xs, u), dtype=float)
                             n_eval += 1
-                            norm = float(np.max(np.abs(fx))) if np.all(np.isfinite(fx)) else math.inf
-                            if norm < best_norm and np.all(np.isfinite(xs)):
+                            norm = float(np.abs(fx).max()) if np.isfinite(fx).all() else math.inf
+                            if norm < best_norm and np.isfinite(xs).all():
                                 best_x, best_norm = xs, norm
                             if best_norm <= ftol:
                                 break
@@ -723,7 +723,7 @@ class PythonSession(Session):
         ftol = self.options.ftol
         x = np.array(x0, dtype=float)
         fx = np.asarray(fun(x), dtype=float)
-        norm = float(np.max(np.abs(fx)))
+        norm = float(np.abs(fx).max())
         it = 0
         while it < 50:
             if norm <= ftol:
@@ -734,13 +734,13 @@ class PythonSession(Session):
                 dx = np.linalg.solve(jx, -fx)
             except np.linalg.LinAlgError:
                 return x, it, f"newton: singular Jacobian at residual norm {norm:.3g}"
-            if not np.all(np.isfinite(dx)):
+            if not np.isfinite(dx).all():
                 return x, it, f"newton: non-finite step at residual norm {norm:.3g}"
             lam = 1.0
             for _ in range(20):
                 xn = x + lam * dx
                 fn = np.asarray(fun(xn), dtype=float)
-                nn = float(np.max(np.abs(fn)))
+                nn = float(np.abs(fn).max())
                 if nn < norm:  # NaN compares False: the step is halved
                     break
                 lam *= 0.5
@@ -780,7 +780,7 @@ class PythonSession(Session):
             xs, its, message = self._root(fun, jac, x, "hybr")
             steps += its
             fx = fun(xs)
-            if np.all(np.isfinite(fx)) and float(np.max(np.abs(fx))) <= self.options.ftol:
+            if np.all(np.isfinite(fx)) and float(np.abs(fx).max()) <= self.options.ftol:
                 return xs, steps, f"integrated to t = {horizon:g} {self.time_unit}, then hybr: {message}"
             if time.perf_counter() > deadline:
                 raise _Timeout
