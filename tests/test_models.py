@@ -291,3 +291,17 @@ def test_column_analytic_jacobian_agrees_with_finite_differences(params):
     # and the steady-state gains from it are those of re-solving (METHODS.md section 3)
     k = d - c @ np.linalg.solve(a, b)
     assert np.all(np.isfinite(k))
+
+
+def test_models_md_examples_run():
+    import re
+    from pathlib import Path
+
+    page = Path(__file__).resolve().parents[1] / "docs" / "models.md"
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(encoding="utf-8"), flags=re.S)
+    assert blocks
+    ns: dict = {"__name__": "docs_models"}
+    for i, code in enumerate(blocks):
+        exec(compile(code, f"models.md[block {i}]", "exec"), ns)
+    assert len(ns["tray_volumes"]) == 20
+    assert [round(s.T, 1) for s in ns["steady_states"](qw=8.0)] == [25.5, 43.8, 61.6]
