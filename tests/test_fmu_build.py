@@ -900,3 +900,58 @@ def test_docs_value_reference_table_matches_the_fmus(
         assert (int(last) - int(first) + 1 if last else 1) == size, var_name
         checked += 1
     assert checked >= len([v for v in md3.modelVariables if not v.name.startswith("der(")]) - 1
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_wrong_instantiation_token_is_refused(
+    build_project_fmu: Callable[[str, int], Path],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    version: int,
+) -> None:
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model
+    from fmpy.fmi3 import FMU3Model
+
+    folder = extract(str(build_project_fmu("pg_cstr", version)), unzipdir=str(tmp_path / "u"))
+    cls = FMU2Model if version == 2 else FMU3Model
+    fmu = cls(guid="{not-this-build}", unzipDirectory=folder, modelIdentifier="pg_cstr", instanceName="t")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate()
+    assert "{not-this-build} does not match the one of this binary" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("version", VERSIONS)
+def test_calls_in_the_wrong_mode_fail_with_a_message(
+    build_project_fmu: Callable[[str, int], Path],
+    handle: Callable[..., Handle],
+    capsys: pytest.CaptureFixture[str],
+    version: int,
+) -> None:
+    h = handle(build_project_fmu("pg_cstr", version))  # Model Exchange instance
+    do_step = getattr(h.fmu.dll, f"fmi{version}DoStep")
+    do_step.restype = ctypes.c_int
+    if version == 2:
+        status = do_step(
+            ctypes.c_void_p(h.fmu.component), ctypes.c_double(0.0), ctypes.c_double(1.0), ctypes.c_int(1)
+        )
+    else:
+        flags = [ctypes.c_bool() for _ in range(3)]
+        last = ctypes.c_double()
+        status = do_step(
+            ctypes.c_void_p(h.fmu.component),
+            ctypes.c_double(0.0),
+            ctypes.c_double(1.0),
+            ctypes.c_bool(True),
+            *[ctypes.byref(f) for f in flags],
+            ctypes.byref(last),
+        )
+    assert status == 3
+    assert "doStep: not allowed in continuous-time mode" in capsys.readouterr().out
+    with pytest.raises(FMICallException, match="status 3"):
+        h.fmu.enterInitializationMode()
+    assert "enterInitializationMode: not allowed in continuous-time mode" in capsys.readouterr().out
+    four = np.zeros(4)
+    with pytest.raises(FMICallException, match="status 3"):
+        h.fmu.setContinuousStates(four.ctypes.data_as(_P), 4)
+    assert "expected 2 continuous states, got 4" in capsys.readouterr().out
