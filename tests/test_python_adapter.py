@@ -450,3 +450,23 @@ def test_newton_fast_path_and_its_fallbacks():
         info = s.solve()
         assert not info.converged
         assert "line search failed" in info.message or "singular" in info.message
+
+
+def test_session_capabilities_are_narrowed_to_the_model():
+    from crbridge.adapter import Capabilities
+
+    with PythonAdapter().open(PGCSTR) as s:
+        assert s.capabilities == Capabilities(True, True, True, True, True)
+    with PythonAdapter().open(Gain) as s:
+        assert s.capabilities == Capabilities(
+            holdups=False, snapshot=True, jacobian=True, dynamic=False, reopen=True
+        )
+    with PythonAdapter().open(Circle) as s:
+        assert not s.capabilities.dynamic
+
+    class Local(Gain):
+        pass
+
+    with PythonAdapter().open(Local) as s:
+        assert not s.capabilities.reopen
+    assert PythonAdapter.capabilities.holdups  # the adapter still declares the maximum

@@ -330,6 +330,14 @@ class PythonSession(Session):
         if "integrate" in self._methods and self._form != "ode":
             msg = f"method 'integrate' needs an ODE model; {cls.__name__} is a {self._form} model"
             raise ValidationError(msg, key="methods", value=self._methods)
+        # narrow the adapter's maximum to what this model supports (Session.capabilities)
+        self.capabilities = Capabilities(
+            holdups=cls.holdups is not PythonModel.holdups,
+            snapshot=True,
+            jacobian=True,
+            dynamic=self._form == "ode",
+            reopen=ref is not None and "<locals>" not in ref and not ref.startswith("__main__:"),
+        )
         self._set_plans: dict[tuple[str, ...], np.ndarray | None] = {}
         self._get_plans: dict[tuple[str, ...], tuple[np.ndarray, bool]] = {}
         self._variables: list[Variable] | None = None
