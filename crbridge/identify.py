@@ -454,7 +454,12 @@ def element_step(element: Any, t: Sequence[float] | np.ndarray, du: float = 1.0)
     if len(np.trim_zeros(np.asarray(den, dtype=float), "f")) == 1:  # static: a pure gain
         out[mask] = float(np.polyval(num, 0.0) / np.polyval(den, 0.0))
         return out * du
-    a, b, c, d = signal.tf2ss(num, den)
+    # normalise so that scipy's absolute "bad coefficient" test never fires on small gains
+    num = np.trim_zeros(np.asarray(num, dtype=float), "f")
+    den = np.trim_zeros(np.asarray(den, dtype=float), "f")
+    gscale = float(np.max(np.abs(num)))
+    a, b, c, d = signal.tf2ss(num / gscale, den / den[0])
+    c, d = c * (gscale / den[0]), d * (gscale / den[0])
     n = a.shape[0]
     aug = np.zeros((n + 1, n + 1))
     aug[:n, :n], aug[:n, n:] = a, b

@@ -79,6 +79,12 @@ def test_element_step_matches_closed_forms() -> None:
     expected = 1.0 - (5.0 * np.exp(-t / 5.0) - 3.0 * np.exp(-t / 3.0)) / 2.0
     np.testing.assert_allclose(two, expected, atol=1e-10)
     np.testing.assert_allclose(element_step(Element(3.0, (), 1.0), [0.5, 2.0]), [0.0, 3.0])
+    # a lead: 2 (s + 1) / (5 s + 1) jumps to 2/5 and settles at 2
+    lead = element_step(Element(2.0, (5.0,), 0.0, lead=(1.0,)), t)
+    np.testing.assert_allclose(lead, 2.0 - 1.6 * np.exp(-t / 5.0), atol=1e-10)
+    # tiny gains (e.g. kmol/min per kcal/min) are not "badly conditioned" (filterwarnings = error)
+    tiny = element_step(Element(1e-16, (5.0, 3.0), 0.0), t)
+    np.testing.assert_allclose(tiny, 1e-16 * expected, rtol=1e-8)
 
 
 def test_compare_flags_factor_two() -> None:
