@@ -247,3 +247,11 @@ def test_perturbation_study_through_the_external_simulator():
     # published fully scaled gain of the PG CSTR (METHODS.md section 9 case 4)
     assert result.P_fully_scaled.loc["T_out", "qw"] == pytest.approx(-0.552, abs=0.002)
     assert "reactor" in result.holdups
+
+
+def test_session_capabilities_follow_the_simulated_case(pg):
+    assert pg.capabilities.holdups
+    assert not pg.capabilities.jacobian
+    with JsonSimAdapter().open(case_path("blender")) as s:
+        assert not s.capabilities.holdups  # the blender reports no holdup data
+        assert s.capabilities.snapshot

@@ -338,6 +338,10 @@ class JsonSimSession(Session):
             command += ["--solve-delay", str(options.solve_delay)]
         self.sim = SimulatorProcess(command, options.startup_timeout, name="jsonsim")
         self._variables: list[Variable] | None = None
+        # narrow the adapter's declared maximum to what this simulator case reports
+        reported = self.sim.hello.get("capabilities") or {}
+        declared = JsonSimAdapter.capabilities.as_dict()
+        self.capabilities = Capabilities(**{k: v and bool(reported.get(k, v)) for k, v in declared.items()})
 
     @property
     def process(self) -> subprocess.Popen[str]:

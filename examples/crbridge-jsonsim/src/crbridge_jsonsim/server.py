@@ -7,7 +7,8 @@ request per line until ``close`` or end of input.
 
 Protocol (version 1)
 --------------------
-On start the server writes ``{"hello": "jsonsim", "protocol": 1, "model": "..."}``. Each request
+On start the server writes ``{"hello": "jsonsim", "protocol": 1, "model": "...", "capabilities":
+{...}}`` (what the model supports: e.g. no holdups for the blender). Each request
 is one JSON object with an ``id`` and a ``cmd``; each reply echoes the ``id``::
 
     -> {"id": 3, "cmd": "set", "values": {"qw": 5.4}}
@@ -168,7 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         print(f"jsonsim: cannot load case {args.case!r}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
-    server.send({"hello": "jsonsim", "protocol": PROTOCOL, "model": str(case["model"])})
+    caps = server.session.capabilities.as_dict()
+    server.send({"hello": "jsonsim", "protocol": PROTOCOL, "model": str(case["model"]), "capabilities": caps})
     for line in sys.stdin:
         if line.strip() and not server.handle(line):
             break
