@@ -4,53 +4,87 @@ An :class:`Evaluator` keeps one simulator session warm between calls: ``evaluate
 design parameters (reactor volume, bypass fraction, column diameter ...), re-runs the perturbation
 study from the previous design's converged state (METHODS.md section 4) and returns documented
 scalar metrics (METHODS.md section 7). Repeated designs come from a cache keyed by the design, the
-study and the model file's hash. :func:`sweep` evaluates many designs in-process, on a process pool
+study and the model's hash. :func:`sweep` evaluates many designs in-process, on a process pool
 or on a Dask cluster (``distributed.Client.get_executor()``) and returns a DataFrame; a failing
-design is recorded with its error and never stops the sweep.
+design is recorded with its error and never stops the sweep. See docs/optimisation.md.
 
 Metrics (all from the scaled gains; inputs scaled by their allowed changes, METHODS.md section 2):
 
 ``dc_ss``
     Worst-direction steady-state disturbance cost ``max_{|d|=1} ||P(0)^-1 Pd(0) d||_2``
-    = the largest singular value of ``P(0)^-1 Pd(0)``.
+    = the largest singular value of ``P(0)^-1 Pd(0)`` (scaled inputs: > 1 means saturation).
 ``dc_ss[<mv>]``
     Worst-direction steady-state ``|u_k|`` for each MV: the 2-norm of row k of ``P(0)^-1 Pd(0)``
     (exactly the maximum of the direction sweep of a DC map, for any number of disturbances).
 ``w_saturation``
     Lowest frequency (rad per model time unit) at which any MV's worst-direction ``|u_k(jw)|``
-    exceeds 1, searched on the evaluator's frequency grid; ``0.0`` when it already exceeds 1 at
-    steady state, ``NaN`` when it never does on the grid. Needs a dynamic model: the exact
-    ``C (sI - A)^-1 B + D`` when the adapter gives a Jacobian, else the steady gains only (then the
-    value is ``0.0`` or ``NaN``); the ``dynamics`` column says which.
-``rga_number``, ``niederlinski``, ``pairing``
-    Of the recommended pairing (:func:`crbridge.recommend_pairing`); ``NaN``/empty when no pairing
-    is feasible (``feasible_pairing`` false).
+    reaches 1: found on the evaluator's frequency grid ``w`` and refined between the two grid
+    points that bracket the first crossing (Brent's method on ``log10 w``, relative tolerance
+    1e-10); ``0.0`` when it already exceeds 1 at steady state, ``NaN`` when it stays below 1 on
+    the whole grid. Needs a dynamic model: the exact ``C (sI - A)^-1 B + D`` when the study used
+    the adapter's Jacobian, else the steady gains only (then the value is ``0.0`` or ``NaN``); the
+    ``dynamics`` column says which (``"steady"``, ``"state_space"`` or ``"gains"``).
+``rga_number``, ``niederlinski``, ``pairing``, ``feasible_pairing``
+    Of the recommended pairing (:func:`crbridge.recommend_pairing` on the scaled ``P(0)``); the
+    RGA number is ``||Lambda - I||_sum`` of the pairing, ``NaN``/empty when no pairing is feasible.
+    One MV: ``0.0``, ``1.0`` and the only pairing.
 ``condition_number``
-    Of the scaled ``P(0)``.
-``<output>``
-    Steady-state values of the outputs named in ``report`` (e.g. ``conversion``), model units.
+    Of the scaled ``P(0)`` (ratio of its extreme singular values).
+``<name>``
+    Steady-state values of the model variables named in ``report`` (e.g. ``conversion``), model
+    units, at the nominal point of the design.
+
+Bookkeeping columns: ``seconds`` (wall time of the evaluation), ``model_evaluations`` (model
+right-hand-side / FMU derivative evaluations counted by the adapter's solver; Jacobian calls are
+not included), ``cached``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib.util
 import itertools
 import json
 import math
+import os
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from crbridge.adapter import ReopenSpec, Session
-from crbridge.errors import ConvergenceError, CrbridgeError, SingularGainError, ValidationError
+from crbridge.errors import ConvergenceError, SingularGainError, ValidationError
 from crbridge.study import Study
 
-__all__ = ["Evaluator", "EvaluatorConfig", "clear_worker_cache", "sweep", "worst_direction_cost"]
+__all__ = [
+    "Evaluator",
+    "EvaluatorConfig",
+    "clear_worker_cache",
+    "model_hash",
+    "sweep",
+    "worst_direction_cost",
+]
+
+#: Metric columns every evaluation with disturbances returns (plus ``dc_ss[<mv>]`` and ``report``).
+METRICS: tuple[str, ...] = (
+    "dc_ss",
+    "w_saturation",
+    "dynamics",
+    "rga_number",
+    "niederlinski",
+    "pairing",
+    "feasible_pairing",
+    "condition_number",
+)
+
+#: Condition number of the scaled P(0) above which no disturbance cost is computed.
+COND_LIMIT = 1e12
 
 
 def worst_direction_cost(G: np.ndarray) -> np.ndarray:
@@ -78,9 +112,77 @@ def worst_direction_cost(G: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(lam, 0.0))
 
 
+# --- model identity ------------------------------------------------------------------------------
+def _hash_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _model_file(ref: Any, adapter: str) -> Path | None:
+    """The file whose content defines the model: the file itself, or a Python model's module."""
+    text = str(ref)
+    with_suffix = Path(text)
+    try:
+        if with_suffix.is_file():
+            return with_suffix
+    except (OSError, ValueError):
+        return None
+    if adapter == "python":
+        if ":" not in text:
+            try:
+                from crbridge_python.adapter import BUNDLED_MODELS
+            except ImportError:  # pragma: no cover - the adapter ships with crbridge
+                return None
+            text = BUNDLED_MODELS.get(text, text)
+        module = text.split(":", 1)[0]
+        try:
+            spec = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            return None
+        if spec is not None and spec.origin and Path(spec.origin).is_file():
+            return Path(spec.origin)
+    return None
+
+
+def model_hash(ref: Any, adapter: str = "") -> str:
+    """Identity of a model for cache keys: SHA-256 of its file (an FMU, a study's model file) or,
+    for a Python model (``"module:Class"`` or a bundled short name), of its module's source file;
+    else the reference text itself.
+
+    Parameters
+    ----------
+    ref
+        The model reference of the study.
+    adapter
+        The adapter that opens it (``"python"`` looks up the module).
+    """
+    path = _model_file(ref, adapter)
+    if path is None:
+        return f"ref:{ref}"
+    return _hash_file(path)
+
+
 def _design_key(design: Mapping[str, float], salt: str) -> str:
     text = json.dumps({k: float(v) for k, v in sorted(design.items())}, sort_keys=True)
     return hashlib.sha256((salt + text).encode()).hexdigest()
+
+
+def _clean_design(design: Any, where: str = "design") -> dict[str, float]:
+    if not isinstance(design, Mapping):
+        msg = f"{where} is {design!r}; expected a mapping of parameter name to value (model units)"
+        raise ValidationError(msg, key=where, value=design, expected="mapping name -> float")
+    out: dict[str, float] = {}
+    for k, v in design.items():
+        try:
+            value = float(v)
+        except (TypeError, ValueError):
+            msg = f"{where} sets {k!r} to {v!r}; expected a number in model units"
+            raise ValidationError(msg, key=str(k), value=v, expected="a float") from None
+        out[str(k)] = value
+    return out
 
 
 @dataclass(frozen=True)
@@ -110,7 +212,13 @@ class EvaluatorConfig:
     def key(self) -> str:
         """Stable hash of the configuration (worker caches)."""
         text = json.dumps(
-            {"study": self.study, "report": self.report, "w": self.w, "isolate": self.isolate},
+            {
+                "study": self.study,
+                "report": self.report,
+                "w": self.w,
+                "isolate": self.isolate,
+                "call_timeout": self.call_timeout,
+            },
             sort_keys=True,
             default=str,
         )
@@ -118,7 +226,7 @@ class EvaluatorConfig:
 
 
 @dataclass
-class _CacheStats:
+class _Stats:
     hits: int = 0
     misses: int = 0
     evaluations: dict[str, int] = field(default_factory=lambda: {"model": 0})
@@ -136,7 +244,7 @@ class Evaluator:
         Model variables whose steady-state values are returned too (e.g. ``["conversion"]``).
     w
         Frequencies for ``w_saturation`` in rad per model time unit (default ``1e-4 .. 1e2``,
-        121 points).
+        121 points, logarithmic).
     isolate
         Run the simulator in a separate worker process with a per-call timeout, so a crash or hang
         costs one design, not the loop (:class:`crbridge.isolation.IsolatedSession`). ``None``
@@ -145,6 +253,16 @@ class Evaluator:
         Seconds allowed per simulator call when isolated.
     cache
         Return repeated designs from a cache keyed by design, study and model hash.
+
+    Notes
+    -----
+    *Warm start.* The session is left at the nominal point of the last design, so the nominal solve
+    of the next design starts from that converged state (METHODS.md section 4); a design that fails
+    closes the session and the next one starts from a freshly opened model.
+    *Design values.* Every name a design sets is reset to the model's own value in later designs
+    that do not set it, so the result of a design never depends on which designs came before
+    (other than through the warm start). A design may set a study input only when the study gives
+    it no ``nominal`` (the study's nominal would override it).
 
     Examples
     --------
@@ -166,25 +284,34 @@ class Evaluator:
         if self.study.model is None:
             msg = "the evaluator's study names no model (key 'model')"
             raise ValidationError(msg, key="model", value=None, expected="a model reference")
-        self.report = tuple(report)
+        if isinstance(report, str):
+            report = [report]
+        self.report = tuple(str(r) for r in report)
         grid = np.logspace(-4, 2, 121) if w is None else np.asarray(w, dtype=float)
         if grid.ndim != 1 or grid.size == 0 or np.any(~np.isfinite(grid)) or np.any(grid <= 0):
             msg = f"w must be a non-empty 1-D array of positive frequencies, got {w!r}"
             raise ValidationError(msg, key="w", value=w, expected="positive frequencies (rad/time unit)")
-        self.w = np.sort(grid)
+        self.w = np.unique(grid)
+        if not call_timeout > 0:
+            msg = f"call_timeout must be a positive number of seconds, got {call_timeout!r}"
+            raise ValidationError(msg, key="call_timeout", value=call_timeout, expected="> 0 s")
         self.call_timeout = float(call_timeout)
-        self.use_cache = cache
+        self.use_cache = bool(cache)
         self._cache: dict[str, dict[str, Any]] = {}
-        self.stats = _CacheStats()
+        self.stats = _Stats()
         self.adapter_name = self._adapter_name()
         self.isolate = (self.adapter_name == "fmu") if isolate is None else bool(isolate)
-        from crbridge.perturb import _file_hash
-
-        self.model_hash = _file_hash(self.study.model) or str(self.study.model)
-        self._salt = hashlib.sha256(
-            (self.model_hash + json.dumps(self.study.to_dict(), sort_keys=True, default=str)).encode()
-        ).hexdigest()
+        self._pinned = {
+            s.name for s in (*self.study.manipulated, *self.study.disturbances) if s.nominal is not None
+        }
+        self._model_file = _model_file(self.study.model, self.adapter_name)
+        self._model_stat: tuple[int, int] | None = None
+        self.model_hash = ""
+        self._salt = ""
+        self._refresh_hash()
         self._session: Session | None = None
+        self._fresh: Any = None  # snapshot of the freshly opened session (rewind target)
+        self._defaults: dict[str, float] = {}  # model's own values of every name a design has set
 
     # --- configuration ------------------------------------------------------------------------
     def _adapter_name(self) -> str:
@@ -193,6 +320,39 @@ class Evaluator:
         from crbridge.plugins import default_registry
 
         return default_registry().choose(self.study.model)
+
+    def _refresh_hash(self) -> None:
+        """(Re)compute the model hash when the model file is new or changed on disk."""
+        stat = None
+        if self._model_file is not None:
+            try:
+                st = os.stat(self._model_file)
+                stat = (st.st_mtime_ns, st.st_size)
+            except OSError:
+                stat = None
+        if self._salt and stat == self._model_stat:
+            return
+        self._model_stat = stat
+        if self._model_file is not None and stat is not None:
+            self.model_hash = _hash_file(self._model_file)
+        else:
+            self.model_hash = f"ref:{self.study.model}"
+        text = json.dumps(
+            {"study": self.study.to_dict(), "report": self.report, "w": self.w.tolist()},
+            sort_keys=True,
+            default=str,
+        )
+        self._salt = hashlib.sha256((self.model_hash + text).encode()).hexdigest()
+
+    def cache_key(self, design: Mapping[str, float]) -> str:
+        """The cache key of ``design``: SHA-256 of the design, the study, ``report``, ``w`` and
+        the model hash (re-read when the model file changes on disk)."""
+        self._refresh_hash()
+        return _design_key(_clean_design(design), self._salt)
+
+    def clear_cache(self) -> None:
+        """Forget every cached design."""
+        self._cache.clear()
 
     def config(self) -> EvaluatorConfig:
         """The picklable recipe of this evaluator (for worker processes)."""
@@ -205,7 +365,7 @@ class Evaluator:
         )
 
     @classmethod
-    def from_config(cls, config: EvaluatorConfig) -> Evaluator:
+    def from_config(cls, config: EvaluatorConfig, *, cache: bool = True) -> Evaluator:
         """Build an evaluator from :meth:`config` (in a worker process)."""
         return cls(
             config.study,
@@ -213,6 +373,7 @@ class Evaluator:
             w=np.asarray(config.w),
             isolate=config.isolate,
             call_timeout=config.call_timeout,
+            cache=cache,
         )
 
     # --- session --------------------------------------------------------------------------------
@@ -226,20 +387,35 @@ class Evaluator:
                 spec = ReopenSpec(
                     adapter=self.adapter_name, ref=self.study.model, options=dict(self.study.adapter_options)
                 )
-                self._session = IsolatedSession(spec, call_timeout=self.call_timeout)
+                session: Session = IsolatedSession(spec, call_timeout=self.call_timeout)
             else:
                 from crbridge.execution import open_session
 
-                self._session = open_session(
-                    self.study.model, self.adapter_name, dict(self.study.adapter_options)
-                )
+                session = open_session(self.study.model, self.adapter_name, dict(self.study.adapter_options))
+            self._session = session
+            self._fresh = session.snapshot() if session.capabilities.snapshot else None
         return self._session
+
+    def rewind(self) -> None:
+        """Put the session back in the state it had when freshly opened (a snapshot restored, or
+        the model opened again when the adapter has no snapshots). :func:`sweep` rewinds at the
+        start of every chunk, so results never depend on how designs are split among workers."""
+        if self._session is None:
+            return
+        if self._fresh is None:
+            self.reset()
+            return
+        try:
+            self._session.restore(self._fresh)
+        except Exception:  # a session that cannot restore any more: start again
+            self.reset()
 
     def reset(self) -> None:
         """Close the session; the next evaluation starts from a freshly opened model."""
-        if self._session is not None:
-            self._session.close()
-            self._session = None
+        session, self._session, self._fresh = self._session, None, None
+        if session is not None:
+            with contextlib.suppress(Exception):  # a broken simulator must not hide the error at hand
+                session.close()
 
     def close(self) -> None:
         """Release the simulator session (idempotent)."""
@@ -252,13 +428,14 @@ class Evaluator:
         self.close()
 
     # --- evaluation -----------------------------------------------------------------------------
-    def evaluate(self, design: Mapping[str, float]) -> dict[str, Any]:
+    def evaluate(self, design: Mapping[str, float] | None = None) -> dict[str, Any]:
         """C&R metrics of one design (see the module docstring for their definitions).
 
         Parameters
         ----------
         design
-            Model parameter (or fixed input) values by name, model units, e.g. ``{"V": 1.2}``.
+            Model parameter (or free input) values by name, model units, e.g. ``{"V": 1.2}``;
+            ``None`` or ``{}``: the model as it is.
 
         Returns
         -------
@@ -268,30 +445,55 @@ class Evaluator:
         Raises
         ------
         CrbridgeError
-            Whatever the study raised (unknown parameter, non-convergence, simulator crash ...).
+            Whatever the study raised (unknown parameter, value out of bounds, non-convergence,
+            simulator crash or timeout ...). The session is closed after a failure, so the next
+            call starts from a freshly opened model.
         """
-        design = {str(k): float(v) for k, v in dict(design).items()}
-        key = _design_key(design, self._salt)
+        design = _clean_design(design or {})
+        key = self.cache_key(design)
         if self.use_cache and key in self._cache:
             self.stats.hits += 1
             return {**self._cache[key], "cached": True}
         self.stats.misses += 1
-        t0 = time.perf_counter()
-        from crbridge.perturb import run_study
-
-        session = self.session
-        if design:
-            session.set_values(design)
-        result = run_study(self.study, session=session)
-        metrics = self._metrics(result, session)
-        n_eval = int(result.provenance.get("model_evaluations", 0))
-        self.stats.evaluations["model"] += n_eval
-        metrics.update(seconds=time.perf_counter() - t0, model_evaluations=n_eval)
+        try:
+            metrics = self._compute(design)
+        except BaseException:
+            self.reset()  # the session may be in any state after a failure
+            raise
         if self.use_cache:
             self._cache[key] = metrics
         return {**metrics, "cached": False}
 
     __call__ = evaluate
+
+    def _apply(self, session: Session, design: dict[str, float]) -> None:
+        pinned = sorted(set(design) & self._pinned)
+        if pinned:
+            msg = (
+                f"design sets {pinned}, which the study perturbs with a fixed 'nominal'; the study's "
+                "nominal would override the design: drop 'nominal' from those study inputs to vary them"
+            )
+            raise ValidationError(msg, key=pinned[0], value=design[pinned[0]], expected="a design parameter")
+        new = [n for n in design if n not in self._defaults]
+        if new:
+            self._defaults.update(session.get_values(new))
+        values = {n: v for n, v in self._defaults.items() if n not in design}
+        values.update(design)
+        if values:
+            session.set_values(values)
+
+    def _compute(self, design: dict[str, float]) -> dict[str, Any]:
+        from crbridge.perturb import run_study
+
+        t0 = time.perf_counter()
+        session = self.session
+        self._apply(session, design)
+        result = run_study(self.study, session=session)
+        metrics = self._metrics(result, session)
+        n_eval = int(result.provenance.get("model_evaluations", 0))
+        self.stats.evaluations["model"] += n_eval
+        metrics.update(seconds=time.perf_counter() - t0, model_evaluations=n_eval)
+        return metrics
 
     def _metrics(self, result: Any, session: Session) -> dict[str, Any]:
         # Plain arrays on this hot path: the labelled DataFrames cost more than the study itself.
@@ -307,9 +509,11 @@ class Evaluator:
         out: dict[str, Any] = {}
         sv = np.linalg.svd(P0, compute_uv=False)
         out["condition_number"] = float(sv[0] / sv[-1]) if sv[-1] > 0 else math.inf
-        if len(mvs) == 1:
+        if len(mvs) == 1 and len(outputs) == 1:
             out.update(pairing=f"{outputs[0]}-{mvs[0]}", feasible_pairing=True)
             out.update(rga_number=0.0, niederlinski=1.0)
+        elif len(mvs) != len(outputs):
+            out.update(pairing="", feasible_pairing=False, rga_number=math.nan, niederlinski=math.nan)
         else:
             frame = pd.DataFrame(P0, index=outputs, columns=mvs)
             best = recommend_pairing(frame).iloc[0]
@@ -319,10 +523,10 @@ class Evaluator:
             out["rga_number"] = float(best["rga_number_ss"]) if feasible else math.nan
             out["niederlinski"] = float(niederlinski(frame, list(best["pairs"]))) if feasible else math.nan
         if dvs:
-            if sv[-1] == 0 or sv[0] / sv[-1] > 1e12:
+            if len(mvs) != len(outputs) or sv[-1] == 0 or sv[0] / sv[-1] > COND_LIMIT:
                 msg = (
-                    f"scaled P(0) of study {result.name!r} ({len(outputs)}x{len(mvs)}) is singular "
-                    f"(condition number {out['condition_number']:.3g}); no disturbance cost"
+                    f"scaled P(0) of study {result.name!r} ({len(outputs)}x{len(mvs)}) is not square and "
+                    f"invertible (condition number {out['condition_number']:.3g}); no disturbance cost"
                 )
                 raise SingularGainError(msg, matrix="P(0)", shape=P0.shape, cond=out["condition_number"])
             Pd0 = np.column_stack([by[n] * result.allowed_change[n] for n in dvs])
@@ -340,7 +544,7 @@ class Evaluator:
     def _saturation(
         self, result: Any, mvs: list[str], dvs: list[str], per_mv_ss: np.ndarray
     ) -> tuple[float, str]:
-        """Lowest frequency where a worst-direction |u_k(jw)| exceeds 1 (exact C (sI-A)^-1 B + D)."""
+        """Lowest frequency where a worst-direction |u_k(jw)| reaches 1 (exact C (sI-A)^-1 B + D)."""
         if np.any(per_mv_ss > 1.0):
             return 0.0, "steady"
         j = result.jacobian
@@ -355,15 +559,50 @@ class Evaluator:
         B = np.asarray(j["B"], dtype=float).reshape(nx, len(inputs))[:, cols] * scale
         C = np.asarray(j["C"], dtype=float).reshape(len(outputs), nx)[rows]
         D = np.asarray(j["D"], dtype=float).reshape(len(outputs), len(inputs))[rows][:, cols] * scale
-        s = 1j * self.w
-        G = np.broadcast_to(D.astype(complex), (s.size, *D.shape))
-        if nx:  # exact C (sI - A)^-1 B + D, (nw, ny, nu + nd)
-            X = np.linalg.solve(s[:, None, None] * np.eye(nx) - A, np.broadcast_to(B, (s.size, *B.shape)))
-            G = C @ X + D
         nu = len(mvs)
-        cost = worst_direction_cost(np.linalg.solve(G[:, :, :nu], G[:, :, nu:]))
-        over = np.any(cost > 1.0, axis=-1)
-        return (float(self.w[np.argmax(over)]) if over.any() else math.nan), "state_space"
+
+        def cost(w: np.ndarray) -> np.ndarray:
+            """Worst-direction |u_k(jw)| per MV, shape (nw, nu)."""
+            s = 1j * np.asarray(w, dtype=float)
+            G = np.broadcast_to(D.astype(complex), (s.size, *D.shape))
+            if nx:  # exact C (sI - A)^-1 B + D, (nw, ny, nu + nd)
+                try:
+                    Bw = np.broadcast_to(B, (s.size, *B.shape))
+                    X = np.linalg.solve(s[:, None, None] * np.eye(nx) - A, Bw)
+                except np.linalg.LinAlgError:
+                    msg = (
+                        f"sI - A of study {result.name!r} is singular on the frequency grid (an undamped "
+                        "mode on the imaginary axis); no frequency response there"
+                    )
+                    raise SingularGainError(msg, matrix="sI - A") from None
+                G = C @ X + D
+            Pw, Pdw = G[:, :, :nu], G[:, :, nu:]
+            sv = np.linalg.svd(Pw, compute_uv=False)
+            bad = ~(sv[:, -1] > sv[:, 0] / COND_LIMIT)
+            if np.any(bad):
+                wb = float(np.asarray(w)[np.argmax(bad)])
+                unit = result.provenance.get("time_unit", "min")
+                msg = (
+                    f"P(jw) of study {result.name!r} is singular at w = {wb:.6g} rad/{unit} (a transmission "
+                    "zero on the imaginary axis); the disturbance cost is unbounded there"
+                )
+                raise SingularGainError(msg, matrix="P(jw)", w=wb)
+            return worst_direction_cost(np.linalg.solve(Pw, Pdw))
+
+        over = np.any(cost(self.w) > 1.0, axis=-1)
+        if not over.any():
+            return math.nan, "state_space"
+        k = int(np.argmax(over))
+        if k == 0:
+            return float(self.w[0]), "state_space"
+        from scipy.optimize import brentq
+
+        def excess(logw: float) -> float:
+            return float(np.max(cost(np.array([10.0**logw]))[0])) - 1.0
+
+        lo, hi = math.log10(self.w[k - 1]), math.log10(self.w[k])
+        root = brentq(excess, lo, hi, xtol=1e-12, rtol=1e-10)
+        return float(10.0**root), "state_space"
 
 
 # --- sweeps --------------------------------------------------------------------------------------
@@ -371,7 +610,7 @@ _WORKER_EVALUATORS: dict[str, Evaluator] = {}
 
 
 def clear_worker_cache() -> None:
-    """Close and forget the evaluators a worker process keeps between sweep chunks."""
+    """Close and forget the evaluators a process keeps between sweep chunks (worker side)."""
     for ev in _WORKER_EVALUATORS.values():
         ev.close()
     _WORKER_EVALUATORS.clear()
@@ -379,41 +618,80 @@ def clear_worker_cache() -> None:
 
 def _designs(
     designs: Iterable[Mapping[str, float]] | Mapping[str, Sequence[float]] | pd.DataFrame,
-) -> list[dict]:
+) -> list[dict[str, float]]:
     if isinstance(designs, pd.DataFrame):
-        return [{str(k): float(v) for k, v in row.items()} for _, row in designs.iterrows()]
+        return [_clean_design(row.to_dict(), f"designs row {i!r}") for i, row in designs.iterrows()]
     if isinstance(designs, Mapping):  # a grid: every combination of the listed values
-        names = list(designs)
-        values = [list(np.atleast_1d(np.asarray(designs[n], dtype=float))) for n in names]
-        return [dict(zip(names, map(float, combo), strict=True)) for combo in itertools.product(*values)]
-    out = []
-    for i, d in enumerate(designs):
-        if not isinstance(d, Mapping):
-            msg = f"design {i} is {d!r}; expected a mapping of parameter name to value"
-            raise ValidationError(msg, key=f"designs[{i}]", value=d, expected="mapping")
-        out.append({str(k): float(v) for k, v in d.items()})
-    return out
+        names = [str(n) for n in designs]
+        values = []
+        for n in designs:
+            try:
+                values.append([float(v) for v in np.atleast_1d(np.asarray(designs[n], dtype=float))])
+            except (TypeError, ValueError):
+                msg = f"grid values of {n!r} are {designs[n]!r}; expected a list of numbers"
+                raise ValidationError(msg, key=str(n), value=designs[n], expected="list of floats") from None
+        return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*values)]
+    if isinstance(designs, str | bytes):
+        msg = f"designs is {designs!r}; expected a list of dicts, a DataFrame or a grid dict"
+        raise ValidationError(msg, key="designs", value=designs)
+    return [_clean_design(d, f"designs[{i}]") for i, d in enumerate(designs)]
+
+
+def _error_text(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}"
 
 
 def _run_chunk(evaluator: Evaluator, designs: list[dict[str, float]]) -> list[dict[str, Any]]:
-    """Evaluate a chunk from a fresh session, recording failures instead of raising."""
-    evaluator.reset()  # every chunk starts from the same state, so chunking never changes results
-    rows = []
+    """Evaluate a chunk from the freshly opened state, recording failures instead of raising.
+
+    Each row is the metrics dict with ``error = ""``, or ``{"error": "<Type>: <message>"}``.
+    """
+    evaluator.rewind()  # every chunk starts from the same state: chunking never changes results
+    rows: list[dict[str, Any]] = []
     for design in designs:
         try:
-            rows.append({**design, **evaluator.evaluate(design), "error": ""})
-        except CrbridgeError as err:
-            rows.append({**design, "error": f"{type(err).__name__}: {err}"})
+            metrics = evaluator._compute(design)
+            rows.append({**metrics, "error": ""})
+        except Exception as err:  # recorded against this design; the sweep goes on
+            rows.append({"error": _error_text(err)})
             evaluator.reset()  # the session may be in any state after a failure
     return rows
 
 
 def _worker_chunk(config: EvaluatorConfig, designs: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """Worker side of :func:`sweep`: one warm evaluator per configuration and process."""
     key = config.key()
     ev = _WORKER_EVALUATORS.get(key)
     if ev is None:
-        ev = _WORKER_EVALUATORS[key] = Evaluator.from_config(config)
+        ev = _WORKER_EVALUATORS[key] = Evaluator.from_config(config, cache=False)
     return _run_chunk(ev, designs)
+
+
+def _store_rows(path: Path) -> dict[str, dict[str, Any]]:
+    done: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    with path.open(encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                done[str(rec["key"])] = dict(rec["row"])
+            except (json.JSONDecodeError, KeyError, TypeError):
+                if not line.endswith("\n"):  # a line cut short by an interruption: recomputed
+                    continue
+                msg = f"sweep store {path} line {lineno} is not a sweep record: {line[:80]!r}"
+                raise ValidationError(msg, file=path, key=f"line {lineno}") from None
+    return done
+
+
+def _append_rows(path: Path, records: list[tuple[str, dict[str, Any]]]) -> None:
+    with path.open("a", encoding="utf-8") as fh:
+        for key, row in records:
+            fh.write(json.dumps({"key": key, "row": row}, allow_nan=True, default=str) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def sweep(
@@ -422,6 +700,7 @@ def sweep(
     *,
     executor: Executor | None = None,
     chunk_size: int = 16,
+    store: str | Path | None = None,
     progress: bool = False,
     **options: Any,
 ) -> pd.DataFrame:
@@ -432,14 +711,20 @@ def sweep(
     evaluator
         An :class:`Evaluator`, or a study (then ``options`` build the evaluator).
     designs
-        A list of ``{parameter: value}`` dicts, a DataFrame (one design per row), or a grid
-        ``{parameter: [values]}`` (every combination).
+        A list of ``{parameter: value}`` dicts, a DataFrame (one design per row, columns are
+        parameter names), or a grid ``{parameter: [values]}`` (every combination, the last name
+        varying fastest).
     executor
         ``None`` (in this process), a ``ProcessPoolExecutor``, or Dask's
-        ``distributed.Client.get_executor()``. Each worker keeps its own warm evaluator.
+        ``distributed.Client.get_executor()``. Each worker process keeps its own warm evaluator.
     chunk_size
-        Designs per task. Every chunk starts from a freshly opened model and warm-starts within
-        itself, in-process and in workers alike, so the results do not depend on the executor.
+        Designs per task. Every chunk starts from the freshly opened model state
+        (:meth:`Evaluator.rewind`) and warm-starts within itself, in-process and in workers alike,
+        so the results are identical whatever the executor.
+    store
+        A JSON-lines file: every finished chunk's rows are appended (flushed and fsync'ed) as they
+        arrive, and a sweep given an existing store reads the designs already done from it and
+        evaluates only the others (resume after an interruption).
     progress
         Show a tqdm progress bar (per chunk).
     **options
@@ -449,36 +734,80 @@ def sweep(
     -------
     pandas.DataFrame
         Designs in the given order; ``error`` is empty for a good design and names the exception
-        and its message for a failed one (its metric columns are NaN).
+        and its message for a failed one (its metric columns are NaN); ``cached`` is true for a
+        design taken from the evaluator's cache, the store or an earlier row of the same sweep.
+        Each distinct design is computed once.
     """
     ev = evaluator if isinstance(evaluator, Evaluator) else Evaluator(evaluator, **options)
-    items = _designs(designs)
-    if chunk_size < 1:
-        msg = f"chunk_size must be >= 1, got {chunk_size}"
+    if options and isinstance(evaluator, Evaluator):
+        msg = f"Evaluator options {sorted(options)} were given together with an Evaluator; set them on it"
+        raise ValidationError(msg, key=sorted(options)[0])
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        msg = f"chunk_size must be an integer >= 1, got {chunk_size!r}"
         raise ValidationError(msg, key="chunk_size", value=chunk_size, expected=">= 1")
-    chunks = [items[i : i + chunk_size] for i in range(0, len(items), chunk_size)]
+    items = _designs(designs)
+    keys = [ev.cache_key(d) for d in items]
+    path = Path(store) if store is not None else None
+    known: dict[str, dict[str, Any]] = {}
+    if path is not None:
+        known.update(_store_rows(path))
+    if ev.use_cache:
+        known.update({k: {**m, "error": ""} for k, m in ev._cache.items() if k in set(keys)})
+    todo: list[int] = []  # index of the first occurrence of every design still to compute
+    seen: set[str] = set()
+    for i, k in enumerate(keys):
+        if k not in known and k not in seen:
+            seen.add(k)
+            todo.append(i)
+    chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=len(items), disable=not progress, desc="sweep", unit="design")
-    rows: list[dict[str, Any]] = []
+    computed: dict[str, dict[str, Any]] = {}
+    bar = tqdm(total=len(todo), disable=not progress, desc="sweep", unit="design")
+
+    def collect(chunk: list[int], rows: list[dict[str, Any]]) -> None:
+        records = []
+        for i, row in zip(chunk, rows, strict=True):
+            computed[keys[i]] = row
+            records.append((keys[i], row))
+            if not row["error"]:
+                ev.stats.misses += 1
+                ev.stats.evaluations["model"] += int(row.get("model_evaluations", 0))
+                if ev.use_cache:
+                    ev._cache[keys[i]] = {k: v for k, v in row.items() if k != "error"}
+        if path is not None:
+            _append_rows(path, records)
+        bar.update(len(chunk))
+
     try:
         if executor is None:
             for chunk in chunks:
-                rows.extend(_run_chunk(ev, chunk))
-                bar.update(len(chunk))
+                collect(chunk, _run_chunk(ev, [items[i] for i in chunk]))
         else:
             config = ev.config()
-            futures = [executor.submit(_worker_chunk, config, chunk) for chunk in chunks]
+            futures = [executor.submit(_worker_chunk, config, [items[i] for i in c]) for c in chunks]
             for fut, chunk in zip(futures, chunks, strict=True):
                 try:
-                    rows.extend(fut.result())
-                except Exception as err:
-                    text = f"{type(err).__name__}: {err}"
-                    rows.extend({**d, "error": f"worker failed: {text}"} for d in chunk)
-                bar.update(len(chunk))
+                    rows = fut.result()
+                except Exception as err:  # the worker died (not the design): say so per design
+                    rows = [{"error": f"worker failed: {_error_text(err)}"} for _ in chunk]
+                collect(chunk, rows)
     finally:
         bar.close()
-    frame = pd.DataFrame(rows)
+    out_rows: list[dict[str, Any]] = []
+    first: set[str] = set()
+    for design, k in zip(items, keys, strict=True):
+        if k in computed and k not in first:
+            row, cached = computed[k], False
+        else:
+            row, cached = (computed.get(k) or known[k]), True
+            if not row.get("error"):
+                ev.stats.hits += 1
+        first.add(k)
+        out_rows.append({**design, **row, "cached": cached})
+    frame = pd.DataFrame(out_rows)
+    if "error" not in frame:
+        frame["error"] = pd.Series(dtype=str)
     frame.attrs["chunk_size"] = chunk_size
     frame.attrs["executor"] = type(executor).__name__ if executor is not None else "in-process"
     return frame
