@@ -173,7 +173,7 @@ class _Structure:
             self.conn_blocks.append(conn[k : k + nu])
             self.ext_blocks.append(sel[k : k + nu])
             k += nu
-        self.has_loops = bool(np.any(conn))
+        self.has_connections = bool(np.any(conn))
         self.n_ext = len(ext)
         self._cache_key: bytes | None = None
         self._cache_val: np.ndarray | None = None
@@ -187,8 +187,8 @@ class _Structure:
         nf, nz = s.size, len(self.z_names)
         g_int = np.zeros((nf, nz, nz), dtype=complex)
         g_ext = np.zeros((nf, nz, self.n_ext), dtype=complex)
-        for model, rows, cb, eb in zip(
-            self.models, self.z_slices, self.conn_blocks, self.ext_blocks, strict=True
+        for name, model, rows, cb, eb in zip(
+            self.part_names, self.models, self.z_slices, self.conn_blocks, self.ext_blocks, strict=True
         ):
             gp = np.asarray(model.evaluate(s), dtype=complex)
             if gp.shape != (nf, rows.stop - rows.start, cb.shape[0]):
@@ -197,10 +197,18 @@ class _Structure:
                     f"{(nf, rows.stop - rows.start, cb.shape[0])}"
                 )
                 raise FlowsheetError(msg, value=gp.shape)
-            if self.has_loops:
+            finite = np.isfinite(gp).all(axis=(1, 2))
+            if not finite.all():
+                k = int(np.flatnonzero(~finite)[0])
+                msg = (
+                    f"part {name!r} is not finite at {self._where(complex(s[k]))} (an integrating element "
+                    "at s = 0?); evaluate the flowsheet at other frequencies"
+                )
+                raise FlowsheetError(msg, part=name, s=complex(s[k]))
+            if self.has_connections:
                 g_int[:, rows, :] = gp @ cb
             g_ext[:, rows, :] = gp @ eb
-        if self.has_loops:
+        if self.has_connections:
             m = np.eye(nz)[None, :, :] - g_int
             z = self._solve_checked(m, g_ext, s)
         else:
@@ -208,6 +216,9 @@ class _Structure:
         out = z[:, self.out_rows, :]
         self._cache_key, self._cache_val = key, out
         return out
+
+    def _where(self, sk: complex) -> str:
+        return f"omega = {sk.imag:.6g} rad/{self.time_unit}" if sk.real == 0 else f"s = {sk:.6g}"
 
     def _solve_checked(self, m: np.ndarray, rhs: np.ndarray, s: np.ndarray) -> np.ndarray:
         # Equilibrate rows then columns (M = R^-1 M2 C^-1) so that unit choices (kcal vs kmol) do not
@@ -237,9 +248,9 @@ class _Structure:
             bad = ~np.isfinite(cond) | (cond > SINGULAR_COND)
         k = int(np.flatnonzero(bad)[0])
         sk = complex(s[k])
-        where = f"omega = {sk.imag:.6g} rad/{self.time_unit}" if sk.real == 0 else f"s = {sk:.6g}"
         msg = (
-            f"the interconnection I - G_int is singular at {where} (condition number {cond[k]:.3g}; "
+            f"the interconnection I - G_int is singular at {self._where(sk)} "
+            f"(condition number {cond[k]:.3g}; "
             f"{int(bad.sum())} of {s.size} frequencies affected): a loop of connections has unit gain there"
         )
         raise FlowsheetError(msg, s=sk, cond=float(cond[k]), n_singular=int(bad.sum()))

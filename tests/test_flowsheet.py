@@ -367,3 +367,11 @@ def test_badly_scaled_units_are_not_mistaken_for_singular() -> None:
     a, b = 1e8 / (2 * s + 1), 0.5e-8 / (s + 1)
     np.testing.assert_allclose(P.freqresp(w)[:, 0, 0], a / (1 - a * b), rtol=1e-12)
     np.testing.assert_allclose(P.freqresp(w)[:, 1, 0], b * a / (1 - a * b), rtol=1e-12)
+
+
+def test_integrating_part_at_zero_frequency_is_named() -> None:
+    tank = TransferMatrix([[Element(num=[1.0], den=[1.0, 0.0])]], inputs=["q"], outputs=["level"])
+    P, _ = Flowsheet({"tank": tank}, mvs=["q"], outputs=["level"]).plant()
+    np.testing.assert_allclose(P.freqresp([0.5])[0, 0, 0], 1 / 0.5j)
+    with pytest.raises(FlowsheetError, match=r"part 'tank' is not finite at omega = 0"):
+        P.freqresp([0.0, 0.5])
