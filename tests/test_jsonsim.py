@@ -255,3 +255,20 @@ def test_session_capabilities_follow_the_simulated_case(pg):
     with JsonSimAdapter().open(case_path("blender")) as s:
         assert not s.capabilities.holdups  # the blender reports no holdup data
         assert s.capabilities.snapshot
+
+
+def test_an_unclosed_session_stops_its_process_when_collected():
+    import gc
+    import os
+    import time
+
+    s = JsonSimAdapter().open(case_path("pg_cstr"))
+    proc = s.process
+    del s
+    gc.collect()
+    deadline = time.monotonic() + 5
+    while proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is not None
+    with pytest.raises(ProcessLookupError):
+        os.kill(proc.pid, 0)  # reaped, not a zombie

@@ -77,6 +77,30 @@ def _kill(proc: subprocess.Popen[str]) -> None:
         proc.wait()
 
 
+def _cleanup(proc: subprocess.Popen[str]) -> None:
+    """Finalizer of a session that was never closed: stop the process, release its pipes."""
+    _kill(proc)
+    for stream in (proc.stdin, proc.stdout, proc.stderr):
+        if stream is not None:
+            with contextlib.suppress(OSError, ValueError):
+                stream.close()
+
+
+def _pump_lines(stream: Any, lines: queue.Queue[str | None]) -> None:
+    """Reader thread: every stdout line into the queue, then ``None`` at end of file."""
+    with contextlib.suppress(OSError, ValueError):  # pipe closed under us
+        for line in stream:
+            lines.put(line)
+    lines.put(None)
+
+
+def _pump_tail(stream: Any, tail: collections.deque[str]) -> None:
+    """Reader thread: keep the last stderr lines (for crash messages)."""
+    with contextlib.suppress(OSError, ValueError):
+        for line in stream:
+            tail.append(line.rstrip("\n"))
+
+
 class SimulatorProcess:
     """A simulator program spoken to in JSON lines over its stdin/stdout.
 
@@ -110,12 +134,13 @@ class SimulatorProcess:
         except OSError as exc:
             msg = f"cannot start simulator {self.command!r}: {exc}"
             raise SimulatorCrashedError(msg, adapter=name, command=self.command) from exc
-        self._finalizer = weakref.finalize(self, _kill, self.proc)
+        self._finalizer = weakref.finalize(self, _cleanup, self.proc)
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._stderr: collections.deque[str] = collections.deque(maxlen=40)
+        # the pump threads hold the streams, not ``self``: an unclosed session can be collected
         self._threads = [
-            threading.Thread(target=self._pump_stdout, daemon=True),
-            threading.Thread(target=self._pump_stderr, daemon=True),
+            threading.Thread(target=_pump_lines, args=(self.proc.stdout, self._lines), daemon=True),
+            threading.Thread(target=_pump_tail, args=(self.proc.stderr, self._stderr), daemon=True),
         ]
         for t in self._threads:
             t.start()
@@ -140,24 +165,6 @@ class SimulatorProcess:
             msg = f"simulator speaks protocol {hello.get('protocol')!r}; this adapter speaks {PROTOCOL}"
             raise AdapterError(msg, adapter=self.name, call="startup")
         return hello
-
-    # --- pipes -----------------------------------------------------------------------------------
-    def _pump_stdout(self) -> None:
-        assert self.proc.stdout is not None
-        try:
-            for line in self.proc.stdout:
-                self._lines.put(line)
-        except (OSError, ValueError):  # pipe closed under us
-            pass
-        self._lines.put(None)
-
-    def _pump_stderr(self) -> None:
-        assert self.proc.stderr is not None
-        try:
-            for line in self.proc.stderr:
-                self._stderr.append(line.rstrip("\n"))
-        except (OSError, ValueError):
-            pass
 
     @property
     def alive(self) -> bool:
