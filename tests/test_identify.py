@@ -203,12 +203,13 @@ def test_column_fmu_heuristic_vs_identified(build_project_fmu: Callable[[str, in
     assert cmp["tau_off"].all()  # same finding as on the Python model
 
 
+@pytest.mark.parametrize("interface", ["me", "cs"])
 def test_pg_cstr_fmu_heuristic_vs_identified(
-    build_project_fmu: Callable[[str, int], Path], cases: dict[str, Any]
+    build_project_fmu: Callable[[str, int], Path], cases: dict[str, Any], interface: str
 ) -> None:
     par = cases["pg_cstr"]["parameters"]
     path = build_project_fmu("pg_cstr", 2)
-    with crbridge.open_model(str(path), adapter="fmu") as s:
+    with crbridge.open_model(str(path), adapter="fmu", interface=interface) as s:
         res = crbridge.run_study(
             {
                 "model": str(path),
