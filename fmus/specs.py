@@ -100,6 +100,16 @@ class ModelSpec:
 
 TIME = Var("time", "independent", unit="min", description="simulation time")
 
+#: kinetics and physical properties shared by the PG reactors (cases.json pg_cstr.parameters)
+_KINETICS = (
+    Var("k0", "parameter", 3.294e26, "m3/(kmol.h)", "pre-exponential factor (fixed)"),
+    Var("E", "parameter", 155600.0, "kJ/kmol", "activation energy (fixed)"),
+    Var("R", "parameter", 8.314, "kJ/(kmol.K)", "gas constant (fixed)"),
+    Var("dH", "parameter", -90000.0, "kJ/kmol", "heat of reaction, negative: exothermic (fixed)"),
+    Var("q0", "parameter", 2.556, "m3/h", "volumetric flow of the organic feed (fixed)"),
+    Var("cP", "parameter", 3558.0, "kJ/(m3.K)", "volumetric heat capacity (fixed)"),
+)
+
 _PG = ModelSpec(
     name="pg_cstr",
     description=(
@@ -114,6 +124,7 @@ _PG = ModelSpec(
         Var("F_PO", "input", 18.712, "kmol/h", "propylene-oxide feed"),
         Var("T0", "input", 23.9, "degC", "feed temperature"),
         Var("V", "parameter", 1.135, "m3", "reactor volume (fixed: change through re-initialisation)"),
+        *_KINETICS,
         Var("C", "state", 0.06, "kmol/m3", "propylene-oxide concentration"),
         Var("T", "state", 82.4, "degC", "reactor temperature"),
         Var("der(C)", "derivative", unit="kmol/(m3.min)", derivative_of="C"),
@@ -143,6 +154,7 @@ _TWO = ModelSpec(
         Var("T0", "input", 23.9, "degC", "feed temperature (organic feed and both water feeds)"),
         Var("V1", "parameter", _V_REACTOR, "m3", "liquid volume of reactor 1 (fixed)"),
         Var("V2", "parameter", _V_REACTOR, "m3", "liquid volume of reactor 2 (fixed)"),
+        *_KINETICS,
         Var("C1", "state", 0.3, "kmol/m3", "propylene-oxide concentration in reactor 1"),
         Var("T1", "state", 80.0, "degC", "temperature of reactor 1"),
         Var("C2", "state", 0.05, "kmol/m3", "propylene-oxide concentration in reactor 2"),

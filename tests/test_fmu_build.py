@@ -557,6 +557,35 @@ def test_derivatives_and_outputs_equal_the_python_model(
 
 
 @pytest.mark.parametrize("version", VERSIONS)
+@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column"])
+def test_variable_names_and_nominal_values_equal_the_python_model(
+    build_project_fmu: Callable[[str, int], Path], name: str, version: int
+) -> None:
+    from fmpy import read_model_description
+
+    model = _python_model(name)
+    md = read_model_description(str(build_project_fmu(name, version)))
+    by_name = {v.name: v for v in md.modelVariables}
+
+    def elements(names: list[str]) -> list[str]:
+        out: list[str] = []
+        for n in names:
+            v = by_name[n]
+            out += [f"{n}[{i}]" for i in range(1, v.shape[0] + 1)] if v.shape else [n]
+        return out
+
+    assert [v.name for v in model.inputs] == [v.name for v in md.modelVariables if v.causality == "input"]
+    assert [v.name for v in model.outputs] == elements([o.variable.name for o in md.outputs])
+    assert [v.name for v in model.states] == elements([d.variable.derivative.name for d in md.derivatives])
+    for p in model.parameters:  # column N, NF: compiled-in constants of the FMU
+        v = by_name[p.name]
+        assert v.causality == ("local" if p.name in ("N", "NF") else "parameter")
+        assert float(v.start) == float(p.nominal)
+    for v in model.inputs:
+        assert float(by_name[v.name].start) == float(v.nominal)
+
+
+@pytest.mark.parametrize("version", VERSIONS)
 @pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty"])
 def test_directional_derivatives_match_finite_differences(
     build_project_fmu: Callable[[str, int], Path], handle: Callable[..., Handle], name: str, version: int
