@@ -56,7 +56,17 @@ __all__ = [
 ]
 
 #: Input roles known to :func:`column_rules`.
-COLUMN_INPUT_ROLES = ("reflux", "boilup", "feed_flow", "feed_composition", "feed_temperature", "other")
+COLUMN_INPUT_ROLES = (
+    "reflux",
+    "reflux_temperature",
+    "reflux_composition",
+    "boilup",
+    "feed_flow",
+    "feed_composition",
+    "feed_temperature",
+    "other",
+)
+_REFLUX_ROLES = ("reflux", "reflux_temperature", "reflux_composition")
 #: Output roles known to :func:`column_rules`.
 COLUMN_OUTPUT_ROLES = ("distillate", "bottoms", "other")
 
@@ -179,11 +189,11 @@ def column_rules(
     for out, orole in outputs.items():
         for inp, irole in inputs.items():
             theta, why = 0.0, "no dead time"
-            if orole == "bottoms" and irole == "reflux":
+            if orole == "bottoms" and irole in _REFLUX_ROLES:
                 theta, why = dynamics.bottoms_dead_time_reflux(), "bottoms after reflux: tray lags N..1"
             elif orole == "bottoms" and irole in ("feed_flow", "feed_composition", "feed_temperature"):
                 theta, why = dynamics.bottoms_dead_time(), "bottoms after feed: tray lags NF..1"
-            elif orole == "distillate" and irole == "reflux":
+            elif orole == "distillate" and irole in _REFLUX_ROLES:
                 why = "distillate after reflux: none"
             elif orole == "distillate" and irole in ("feed_composition", "feed_temperature"):
                 theta = dynamics.distillate_dead_time_feed()

@@ -105,6 +105,10 @@ def test_explicit_roles_and_subsets(holdup: ColumnHoldup, gains: pd.DataFrame) -
     )
     assert G.shape == (1, 2)
     assert G.element("xB", "zF").theta == 0.0
+    # a reflux-temperature input delays the bottoms like a reflux-flow change (METHODS.md section 5)
+    G2 = part_model(gains, holdup, roles={"inputs": {"zF": "reflux_temperature"}})
+    assert G2.element("xB", "zF").theta == pytest.approx(G2.element("xB", "L").theta)
+    assert G2.element("xD", "zF").theta == 0.0
     with pytest.raises(ValidationError, match="known roles"):
         part_model(gains, holdup, roles={"inputs": {"L": "reboiler"}})
     with pytest.raises(ValidationError, match="not a variable of the part"):
