@@ -723,7 +723,7 @@ def reopen(spec: ReopenSpec) -> Session:
     session = open_model(spec.ref, adapter=spec.adapter, **dict(spec.options))
     if spec.values:
         session.set_values(dict(spec.values))
-    if spec.state is not None and session.adapter.capabilities.snapshot:
+    if spec.state is not None and session.capabilities.snapshot:
         import pickle
 
         session.restore(pickle.loads(spec.state))  # our own reopen_spec produced it
