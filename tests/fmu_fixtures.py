@@ -7,6 +7,7 @@ model/version, or the named fixtures (``pg_cstr_fmu2``, ``column_fmu3``, ...).
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -15,7 +16,15 @@ import pytest
 
 @pytest.fixture(scope="session")
 def fmu_cache(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Cache folder of this session's FMU builds."""
+    """Cache folder of this session's FMU builds.
+
+    Under pytest-xdist the workers of one session share the folder (builds are moved into place
+    atomically, so a worker never sees a half-written FMU and each FMU is usually built once).
+    """
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        shared = tmp_path_factory.getbasetemp().parent / "fmu-cache"
+        shared.mkdir(exist_ok=True)
+        return shared
     return tmp_path_factory.mktemp("fmu-cache")
 
 
