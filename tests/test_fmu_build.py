@@ -984,3 +984,12 @@ def test_calls_in_the_wrong_mode_fail_with_a_message(
     with pytest.raises(FMICallException, match="status 3"):
         h.fmu.setContinuousStates(four.ctypes.data_as(_P), 4)
     assert "expected 2 continuous states, got 4" in capsys.readouterr().out
+
+
+def test_build_all_returns_every_requested_fmu(tmp_path: Path) -> None:
+    from crbridge_fmus import build_all
+
+    built = build_all(names=["faulty"], fmi_versions=(2, 3), cache_dir=tmp_path)
+    assert sorted(built) == [("faulty", 2), ("faulty", 3)]
+    assert all(p.is_file() and p.parent == tmp_path for p in built.values())
+    assert built[("faulty", 2)] != built[("faulty", 3)]
