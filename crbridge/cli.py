@@ -289,7 +289,7 @@ def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
             msg = "--dask needs the 'dask' extra: pip install 'crbridge[dask]'"
             raise ValidationError(msg, key="--dask", value=args.dask, expected="dask installed") from None
         try:
-            client = Client(args.dask, timeout=20)
+            client = Client(args.dask, timeout=10)
         except OSError as exc:
             msg = f"cannot connect to the Dask scheduler at {args.dask!r}: {exc}"
             raise AdapterError(msg, adapter="dask") from None
@@ -309,7 +309,9 @@ def _executor(args: argparse.Namespace) -> tuple[Any, Any]:
 def _close(obj: Any) -> None:
     if obj is None:
         return
-    if hasattr(obj, "shutdown"):
+    if hasattr(obj, "get_executor"):  # a distributed.Client: disconnect, never shut the user's cluster down
+        obj.close()
+    elif hasattr(obj, "shutdown"):
         obj.shutdown(wait=False, cancel_futures=True)
     elif hasattr(obj, "close"):
         obj.close()

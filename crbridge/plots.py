@@ -336,7 +336,7 @@ def plot_dynamics_comparison(table: Any, *, title: str | None = None) -> Figure:
         ax.bar(x + 0.2, table[f"{what}_identified"].to_numpy(float), 0.4, label="identified")
         ax.set_xticks(x, labels, rotation=45, ha="right", fontsize=8)
         ax.set_ylabel(f"{what} (min)")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, loc="lower right")
     if title:
         fig.suptitle(title)
     return fig

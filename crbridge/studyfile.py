@@ -703,9 +703,10 @@ def load_model_file(path: str | Path) -> dict[str, Any]:
     """Read a linear-model file for ``crbridge analyse`` (JSON or TOML, cases.json block form).
 
     The file holds ``mvs``, ``outputs``, optional ``dvs``, ``P`` and optional ``Pd`` (rows of
-    elements: numbers or ``{k, tau, theta}`` tables) and optional ``ranges`` (allowed change per
-    input; omitted inputs are taken as already scaled). A study file with a ``[plant]`` section is
-    accepted as well and converted to this form.
+    elements: numbers or ``{k, tau, theta}`` tables), optional ``ranges`` (allowed change per
+    input; omitted inputs are taken as already scaled), optional ``controlled`` (the outputs to
+    control when there are more outputs than MVs) and optional ``analysis`` options. A study file
+    with a ``[plant]`` section is accepted as well and converted to this form.
 
     Returns
     -------
@@ -747,10 +748,18 @@ class _ModelBlock(_Strict):
     P: list[list[float | dict[str, Any]]]
     Pd: list[list[float | dict[str, Any]]] | None = None
     ranges: dict[str, float] = Field(default_factory=dict)
+    controlled: list[str] | None = None
     analysis: AnalysisOptions = Field(default_factory=AnalysisOptions)
 
     @model_validator(mode="after")
     def _shapes(self) -> _ModelBlock:
+        if self.controlled is not None:
+            bad = [c for c in self.controlled if c not in self.outputs]
+            if bad:
+                msg = f"controlled: {bad} are not outputs; expected names from {self.outputs}"
+                raise ValueError(msg)
+            if self.analysis.controlled is None:
+                self.analysis = self.analysis.model_copy(update={"controlled": list(self.controlled)})
         _check_matrix("P", self.P, len(self.outputs), len(self.mvs))
         if self.Pd is not None:
             _check_matrix("Pd", self.Pd, len(self.outputs), len(self.dvs))

@@ -2,7 +2,8 @@
 
 ``y = G u`` with known gains; every evaluation sleeps ``CRB_SLOW_SECONDS`` (default 0.25 s) and
 appends one line to the file named by ``CRB_CALL_LOG`` (when set), so a test can interrupt a run
-with a real SIGINT and count how many evaluations the resumed run needed.
+with a real SIGINT and count how many evaluations the resumed run needed. With ``CRB_FAIL_INPUT=d2``
+the model raises whenever ``d2`` is away from its nominal value 0 (a column that cannot be computed).
 """
 
 from __future__ import annotations
@@ -35,4 +36,10 @@ class SlowLinear(ExplicitModel):
         if log:
             with open(log, "a", encoding="utf-8") as fh:
                 fh.write(" ".join(f"{x:.12g}" for x in u) + "\n")
+        fail = os.environ.get("CRB_FAIL_INPUT")
+        if fail:
+            k = [v.name for v in self.inputs].index(fail)
+            if u[k] != self.inputs[k].nominal:
+                msg = f"model cannot be evaluated at {fail} = {u[k]}"
+                raise ValueError(msg)
         return G @ np.asarray(u, dtype=float)

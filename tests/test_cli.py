@@ -154,6 +154,18 @@ def test_analyse_linear_model(capsys, cases, tmp_path):
     assert (out / "dc_map.png").is_file()
 
 
+def test_analyse_a_cases_block_with_uncontrolled_outputs(tmp_path, capsys, cases):
+    c = cases["hen_no_bypass"]
+    p = tmp_path / "hen.json"
+    p.write_text(json.dumps(c))
+    assert cli.main(["analyse", str(p), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["controlled"] == c["controlled"]
+    rows = dict(zip(data["uncontrolled"]["index"], data["uncontrolled"]["data"], strict=True))
+    assert rows["0 deg"][0] == pytest.approx(c["expected"]["dT3"][0], rel=c["expected"]["tolerance_rel"])
+    assert rows["90 deg"][0] == pytest.approx(c["expected"]["dT3"][2], abs=0.01)
+
+
 def test_analyse_bad_file_exit_2(tmp_path, capsys):
     p = tmp_path / "m.json"
     p.write_text('{"outputs": ["y"], "mvs": ["u"]}')
@@ -213,7 +225,15 @@ def test_demo_runs_the_fmu_study(demo_run, cases):
     # the scaled gain matches the published PG CSTR value (cases.json pg_cstr)
     p = pd.read_csv(out / "gains.csv", index_col=0)
     assert p.loc["T_out", "qw"] / 82.4 == pytest.approx(cases["pg_cstr"]["expected"]["P_gain"], rel=0.01)
-    for name in ("report.html", "dc_map.png", "dynamics.png", "gains.csv", "imc_pi_tuning.csv", "study.toml"):
+    for name in (
+        "report.html",
+        "dc_map.png",
+        "drga.png",
+        "dynamics.png",
+        "gains.csv",
+        "imc_pi_tuning.csv",
+        "study.toml",
+    ):
         assert (out / name).is_file(), name
     assert (out / "study" / "result.json").is_file()
     assert data["verdicts"][0] == "single loop T_out-qw"
@@ -231,17 +251,31 @@ def test_demo_text_output_says_where_the_report_is(demo_run, fmu_cache):
 
 
 @pytest.mark.slow
-def test_ctrl_c_leaves_a_study_directory_that_run_resumes(tmp_path):
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_ctrl_c_leaves_a_study_directory_that_run_resumes(tmp_path, jobs):
+    """Ctrl-C in a terminal sends SIGINT to the whole process group (the CLI and its workers)."""
     study = tmp_path / "slow.toml"
     study.write_text(SLOW_STUDY)
     out = tmp_path / "out"
     log1, log2 = tmp_path / "calls1.log", tmp_path / "calls2.log"
     runs = out / "study" / "runs.jsonl"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "crbridge", "run", str(study), "--out", str(out), "--no-progress"],
+        [
+            sys.executable,
+            "-m",
+            "crbridge",
+            "run",
+            str(study),
+            "--out",
+            str(out),
+            "--no-progress",
+            "--jobs",
+            jobs,
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,
         env=env(CRB_CALL_LOG=str(log1), CRB_SLOW_SECONDS="0.3"),
     )
     deadline = time.monotonic() + 60
@@ -252,7 +286,7 @@ def test_ctrl_c_leaves_a_study_directory_that_run_resumes(tmp_path):
     else:
         proc.kill()
         pytest.fail("the study never logged 3 runs")
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     _stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert "interrupted" in stderr
@@ -306,6 +340,64 @@ def test_run_with_worker_processes_gives_the_same_gains(tmp_path):
     np.testing.assert_allclose(
         np.array(json.loads(proc.stdout)["gains"]["data"]), G[:, :2] * [1.0, 2.0], rtol=1e-6
     )
+
+
+def test_failed_runs_give_exit_1_and_a_report_without_them(tmp_path, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(TESTS))
+    monkeypatch.setenv("CRB_SLOW_SECONDS", "0")
+    monkeypatch.setenv("CRB_FAIL_INPUT", "d2")
+    study = tmp_path / "slow.toml"
+    study.write_text(SLOW_STUDY)
+    code = cli.main(["run", str(study), "--out", str(tmp_path / "o"), "--json", "--no-progress"])
+    captured = capsys.readouterr()
+    assert code == 1, captured.err
+    data = json.loads(captured.out)
+    assert len(data["failed_runs"]) == 1
+    assert data["failed_runs"][0].startswith("d2: ")
+    assert data["dvs"] == ["d1"]
+    assert data["verdicts"][0].startswith("incomplete study: runs failed for d2")
+    assert (tmp_path / "o" / "report.html").is_file()
+
+
+@pytest.mark.slow
+def test_run_on_a_dask_cluster(tmp_path, monkeypatch, capsys):
+    distributed = pytest.importorskip("distributed")
+    monkeypatch.syspath_prepend(str(TESTS))
+    monkeypatch.setenv("CRB_SLOW_SECONDS", "0")
+    study = tmp_path / "slow.toml"
+    study.write_text(SLOW_STUDY)
+    with distributed.LocalCluster(n_workers=1, processes=False, dashboard_address=None) as cluster:
+        code = cli.main(
+            [
+                "run",
+                str(study),
+                "--out",
+                str(tmp_path / "o"),
+                "--dask",
+                cluster.scheduler_address,
+                "--json",
+                "--no-progress",
+            ]
+        )
+    captured = capsys.readouterr()
+    assert code == 0, captured.err
+    from cli_models import G
+
+    np.testing.assert_allclose(
+        np.array(json.loads(captured.out)["gains"]["data"]), G[:, :2] * [1.0, 2.0], rtol=1e-6
+    )
+
+
+@pytest.mark.slow
+def test_dask_address_that_nobody_answers_is_an_adapter_error(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    study = tmp_path / "slow.toml"
+    study.write_text(SLOW_STUDY)
+    code = cli.main(
+        ["run", str(study), "--out", str(tmp_path / "o"), "--dask", "tcp://127.0.0.1:9", "--no-progress"]
+    )
+    assert code == 3
+    assert "cannot connect to the Dask scheduler" in capsys.readouterr().err
 
 
 def test_entry_point_is_installed():

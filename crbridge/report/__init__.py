@@ -77,10 +77,10 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             pairing=a.pairing,
             title=f"{a.name}: dynamic RGA",
         )
-        figs["drga"] = (
-            "Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold",
-            fig,
-        )
+        cap = "Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold"
+        if len(a.controlled) == 1:
+            cap = "Dynamic RGA of a single loop: lambda = 1 at every frequency, there is nothing to pair"
+        figs["drga"] = (cap, fig)
     if (
         "dynamics" in kinds
         and a.dynamics is not None

@@ -377,7 +377,7 @@ def analyse(
 
     # --- DRGA --------------------------------------------------------------------------------------
     drga_vals = None
-    if dynamic and len(ctrl) > 1:
+    if dynamic:  # a single loop gives lambda = 1 at every frequency (drawn, and said so)
         drga_vals = np.asarray(drga(Pc, w).values, dtype=float)
 
     # --- IMC-PI ------------------------------------------------------------------------------------
@@ -658,7 +658,7 @@ def _verdicts(
             )
         )
     out.append(f"condition number of the scaled gains {fmt_num(cn, 3)}")
-    if drga_vals is not None:
+    if drga_vals is not None and len(ctrl) > 1:
         out.extend(_drga_verdicts(drga_vals, w, ctrl, mvs, pairing, time_unit))
     for s in saturation:
         out.append(str(s))
