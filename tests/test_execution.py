@@ -49,6 +49,7 @@ def test_process_pool_gives_identical_results() -> None:
 def test_thread_pool_with_step_control() -> None:
     st = pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3})
     serial = run_study(st)
+    execution.clear_worker_cache()  # other tests may have run tasks in this process
     with ThreadPoolExecutor(3) as pool:  # each thread opens its own session
         par = run_study(st, executor=pool)
     assert 1 <= len(execution._WORKER_SESSIONS) <= 3
