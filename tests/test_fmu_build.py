@@ -824,12 +824,21 @@ _FAULT_SCRIPT = textwrap.dedent(
 )
 
 
+def _no_core_dump() -> None:  # pragma: no cover - runs in the child
+    import resource
+
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+
+
 def _run_fault(path: Path, unzip: Path, u: float) -> subprocess.Popen[str]:
+    unzip.mkdir(parents=True, exist_ok=True)
     return subprocess.Popen(
         [sys.executable, "-c", _FAULT_SCRIPT, str(path), str(unzip), repr(u)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        cwd=unzip,  # a core file, if the system writes one, stays in the test's folder
+        preexec_fn=_no_core_dump if os.name == "posix" else None,
     )
 
 
