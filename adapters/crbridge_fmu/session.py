@@ -179,25 +179,6 @@ class FMUSession(Session):
         self.time_unit = options.time_unit or model.time_unit or "s"
         self.n_states = len(model.states) if interface == "me" else 0
         self._closed = False
-        self.raw = RawFMU(
-            model.folder.path,
-            model.folder.fmi_version,
-            interface,
-            str(attrs["modelIdentifier"]),
-            model.token,
-            self.n_states,
-            str(model.folder.source),
-            options.accept_warning,
-        )
-        self._plans: dict[tuple[str, ...], _Plan] = {}
-        self._values: dict[str, float] = {}
-        self._fixed: dict[str, float] = {}
-        self._live: OrderedDict[str, Any] = OrderedDict()
-        self._time = 0.0
-        self._dyn_offset = 0.0
-        self._dynamic = False
-        self._x = np.zeros(self.n_states)
-        self.n_rhs = 0
         dd = bool(attrs["providesDirectionalDerivatives"])
         self.provides_directional = dd
         if options.jacobian == "directional" and not dd:
@@ -214,6 +195,25 @@ class FMUSession(Session):
         )
         if isinstance(options.holdups, str):
             resolve_spec(options.holdups, model)  # fail early on a wrong string
+        self._plans: dict[tuple[str, ...], _Plan] = {}
+        self._values: dict[str, float] = {}
+        self._fixed: dict[str, float] = {}
+        self._live: OrderedDict[str, Any] = OrderedDict()
+        self._time = 0.0
+        self._dyn_offset = 0.0
+        self._dynamic = False
+        self._x = np.zeros(self.n_states)
+        self.n_rhs = 0
+        self.raw = RawFMU(
+            model.folder.path,
+            model.folder.fmi_version,
+            interface,
+            str(attrs["modelIdentifier"]),
+            model.token,
+            self.n_states,
+            str(model.folder.source),
+            options.accept_warning,
+        )
         try:
             for name, value in options.start_values.items():
                 el = self._element(name)
@@ -243,6 +243,8 @@ class FMUSession(Session):
         plan = self._plans.get(key)
         if plan is None:
             plan = _Plan([self._element(n) for n in key])
+            if len(self._plans) >= 512:  # bounded: callers with ever-new name lists
+                self._plans.clear()
             self._plans[key] = plan
         return plan
 
