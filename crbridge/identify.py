@@ -286,7 +286,8 @@ class Identification:
     Attributes
     ----------
     fits
-        DataFrame indexed by (output, input) with columns k, tau, theta, rmse, fit, success, settled.
+        DataFrame indexed by (output, input) with columns k, tau, theta, rmse, fit, success, settled
+        (and, from :func:`identify`, k_plus, k_minus, asymmetry, t_final).
     responses
         Input -> :class:`StepResponse`.
     time_unit
@@ -309,33 +310,104 @@ class Identification:
         return FOPDTFit(**{k: row[k] for k in ("k", "tau", "theta", "rmse", "fit", "success", "settled")})
 
 
+def _absolute_steps(
+    session: Any, inputs: Sequence[str], steps: Mapping[str, float] | float
+) -> dict[str, float]:
+    if isinstance(steps, Mapping):
+        missing = [n for n in inputs if n not in steps]
+        if missing:
+            msg = f"no step size for input(s) {missing}; steps has {sorted(steps)}"
+            raise ValidationError(msg, key=missing[0])
+        return {n: float(steps[n]) for n in inputs}
+    nominal = session.get_values(list(inputs))
+    return {n: float(steps) * (abs(nominal[n]) or 1.0) for n in inputs}
+
+
 def identify(
     session: Any,
     inputs: Sequence[str],
     outputs: Sequence[str],
-    steps: Mapping[str, float] | float = 0.01,
+    steps: Mapping[str, float] | float = 1e-3,
     t_final: float = 100.0,
     n_points: int = 101,
+    *,
+    symmetric: bool = True,
+    max_extensions: int = 2,
 ) -> Identification:
     """Step every input and fit a FOPDT model to every output (METHODS.md section 10).
+
+    With ``symmetric`` (default) each input is stepped by +du and by -du and the model is fitted to
+    the central response (y(+du) - y(-du)) / 2, which cancels the even-order nonlinearity (as the
+    central differences of METHODS.md section 4 do for gains); the one-sided gains and their
+    asymmetry are reported. Use small steps for strongly nonlinear plants: a high-purity column
+    needs steps of about 1e-3 of the nominal flows or less.
+
+    When a response has not settled (final value not within 2 % of the fitted gain), that input is
+    stepped again over twice the horizon, up to ``max_extensions`` times.
 
     Parameters
     ----------
     session, inputs, outputs, steps, t_final, n_points
-        As for :func:`step_responses`.
+        As for :func:`step_responses` (``steps`` as a fraction of each nominal input, default 1e-3,
+        or absolute steps by name).
+    symmetric
+        Step in both directions and fit the central response.
+    max_extensions
+        How many times the horizon of an unsettled input may be doubled.
 
     Returns
     -------
     Identification
-        Fits per (output, input) and the recorded responses.
+        Fits per (output, input) (columns of :class:`FOPDTFit` plus ``k_plus``, ``k_minus``,
+        ``asymmetry`` = |k_plus - k_minus| / |k| and ``t_final``) and the responses fitted.
     """
-    responses = step_responses(session, inputs, outputs, steps, t_final, n_points)
-    rows = []
-    for name, resp in responses.items():
-        for out in resp.y.columns:
-            f = fit_fopdt(resp.t, resp.y[out].to_numpy(), resp.step)
-            rows.append({"output": out, "input": name, **f.__dict__})
-    fits = pd.DataFrame(rows).set_index(["output", "input"])
+    if int(max_extensions) < 0:
+        msg = f"max_extensions must be >= 0, got {max_extensions!r}"
+        raise ValidationError(msg, key="max_extensions", value=max_extensions)
+    inputs, outputs = list(inputs), list(outputs)
+    session.solve()
+    du = _absolute_steps(session, inputs, steps)
+    horizon = {n: float(t_final) for n in inputs}
+    responses: dict[str, StepResponse] = {}
+    rows: dict[tuple[str, str], dict[str, Any]] = {}
+    todo = list(inputs)
+    for attempt in range(int(max_extensions) + 1):
+        unsettled: list[str] = []
+        for name in todo:
+            plus = step_responses(session, [name], outputs, {name: du[name]}, horizon[name], n_points)[name]
+            minus = None
+            if symmetric:
+                minus = step_responses(session, [name], outputs, {name: -du[name]}, horizon[name], n_points)[
+                    name
+                ]
+                y = (plus.y - minus.y) / 2.0
+            else:
+                y = plus.y
+            resp = StepResponse(name, du[name], plus.nominal, plus.t, y)
+            responses[name] = resp
+            for out in outputs:
+                f = fit_fopdt(resp.t, y[out].to_numpy(), du[name])
+                k_plus = fit_fopdt(plus.t, plus.y[out].to_numpy(), du[name]).k if minus is not None else f.k
+                k_minus = (
+                    fit_fopdt(minus.t, minus.y[out].to_numpy(), -du[name]).k if minus is not None else f.k
+                )
+                asym = abs(k_plus - k_minus) / abs(f.k) if f.k != 0 else 0.0
+                rows[(out, name)] = {
+                    **f.__dict__,
+                    "k_plus": k_plus,
+                    "k_minus": k_minus,
+                    "asymmetry": asym,
+                    "t_final": horizon[name],
+                }
+                if not f.settled and name not in unsettled:
+                    unsettled.append(name)
+        if not unsettled or attempt == int(max_extensions):
+            break
+        for name in unsettled:
+            horizon[name] *= 2.0
+        todo = unsettled
+    index = pd.MultiIndex.from_tuples([(o, i) for i in inputs for o in outputs], names=["output", "input"])
+    fits = pd.DataFrame([rows[key] for key in index], index=index)
     return Identification(fits, responses, getattr(session, "time_unit", "min"))
 
 

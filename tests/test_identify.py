@@ -134,7 +134,7 @@ def test_python_column_heuristic_vs_identified() -> None:
     with crbridge.open_model("column", adapter="python") as s:
         s.solve()
         inputs, outputs = ["L", "V", "F", "zF"], ["xD_out", "xB_out"]
-        ident = identify(s, inputs, outputs, steps=1e-4, t_final=3500.0, n_points=141)
+        ident = identify(s, inputs, outputs, steps=1e-3, t_final=3500.0, n_points=71)
         assert isinstance(ident, Identification)
         # the session is back at its nominal steady state
         assert s.get_values(["L"])["L"] == pytest.approx(2.0)
@@ -192,7 +192,7 @@ def test_column_fmu_heuristic_vs_identified(build_project_fmu: Callable[[str, in
             session=s,
         )
         model = part_model(res, res.holdups["column"])
-        ident = identify(s, inputs, outputs, steps=1e-4, t_final=3500.0, n_points=141)
+        ident = identify(s, inputs, outputs, steps=1e-3, t_final=3500.0, n_points=71)
         jac = s.jacobian(inputs, outputs)
         slowest = float(np.max(-1.0 / np.linalg.eigvals(jac.A).real))
     cmp = compare_dynamics(model, ident)
@@ -235,3 +235,30 @@ def test_pg_cstr_fmu_heuristic_vs_identified(
     np.testing.assert_allclose(cmp["tau_identified"], cmp["tau_heuristic"], rtol=0.01)
     q = (par["q0_m3_per_h"] + par["qw_m3_per_h"]) / 60.0
     assert cmp.loc[("T_out", "qw"), "tau_heuristic"] == pytest.approx(par["V_m3"] / q, rel=1e-3)
+
+
+def test_symmetric_steps_expose_nonlinearity_and_horizon_extends() -> None:
+    with crbridge.open_model("column", adapter="python") as s:
+        # 1 % steps on a high-purity column: one-sided gains differ by a factor of several
+        big = identify(s, ["L"], ["xD_out"], steps=1e-2, t_final=3500.0, n_points=41)
+        row = big.fits.loc[("xD_out", "L")]
+        assert row["asymmetry"] > 0.5
+        assert row["k_plus"] < row["k"] < row["k_minus"]  # saturates towards xD = 1 going up
+        one_sided = identify(s, ["L"], ["xD_out"], steps=1e-2, t_final=3500.0, n_points=41, symmetric=False)
+        jac = s.jacobian(["L"], ["xD_out"])
+        exact = float((jac.D - jac.C @ np.linalg.solve(jac.A, jac.B))[0, 0])
+    # the central response is much closer to the linear gain than the one-sided one
+    assert abs(row["k"] - exact) < 0.2 * abs(one_sided.fits.loc[("xD_out", "L"), "k"] - exact)
+
+
+def test_horizon_doubles_until_settled(build_project_fmu: Callable[[str, int], Path]) -> None:
+    path = build_project_fmu("pg_cstr", 2)
+    with crbridge.open_model(str(path), adapter="fmu") as s:
+        short = identify(s, ["qw"], ["T_out"], t_final=10.0, n_points=41, max_extensions=0)
+        grown = identify(s, ["qw"], ["T_out"], t_final=10.0, n_points=41, max_extensions=3)
+    assert not short.fits["settled"].all()
+    assert grown.fits["settled"].all()
+    assert grown.fits.loc[("T_out", "qw"), "t_final"] in (20.0, 40.0, 80.0)
+    assert grown.responses["qw"].t[-1] == grown.fits.loc[("T_out", "qw"), "t_final"]
+    with pytest.raises(ValidationError, match="max_extensions"):
+        identify(s, ["qw"], ["T_out"], max_extensions=-1)
