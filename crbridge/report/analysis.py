@@ -79,9 +79,14 @@ class Analysis:
             if self.dynamic
             else "steady-state gains only (no dynamics)"
         )
+
+        def n(k: int, one: str, many: str) -> str:
+            return f"{k} {one if k == 1 else many}"
+
         return (
-            f"{len(self.controlled)} controlled outputs ({', '.join(self.controlled)}), {len(self.mvs)} MVs "
-            f"({', '.join(self.mvs)}), {len(self.dvs)} disturbances ({', '.join(self.dvs) or 'none'}); {dyn}"
+            f"{n(len(self.controlled), 'controlled output', 'controlled outputs')} "
+            f"({', '.join(self.controlled)}), {n(len(self.mvs), 'MV', 'MVs')} ({', '.join(self.mvs)}), "
+            f"{n(len(self.dvs), 'disturbance', 'disturbances')} ({', '.join(self.dvs) or 'none'}); {dyn}"
         )
 
     def text_summary(self) -> str:
@@ -662,7 +667,7 @@ def _verdicts(
         out.extend(_drga_verdicts(drga_vals, w, ctrl, mvs, pairing, time_unit))
     for s in saturation:
         out.append(str(s))
-    if has_dv and saturation and not any(s.saturates for s in saturation):
+    if has_dv and len(mvs) > 1 and saturation and not any(s.saturates for s in saturation):
         span = f"over {fmt_num(w[0])}-{fmt_num(w[-1])} rad/{time_unit}" if dynamic else "at steady state"
         out.append(f"no MV saturates for any disturbance direction {span}")
     for loop, row in tuning.iterrows() if tuning is not None else ():

@@ -79,6 +79,7 @@ class SaturationVerdict:
     ranges: tuple[DirectionRange, ...] = field(default_factory=tuple)
     disturbance: str | None = None
     steady_only: bool = False
+    worst_direction_deg: float | None = None
 
     @property
     def saturates(self) -> bool:
@@ -107,7 +108,15 @@ class SaturationVerdict:
         )
         if not self.ranges:
             what = f"for {self.disturbance}" if self.disturbance else "for all disturbance directions"
-            return f"{self.mv} stays within its allowed change {what} {span} (max DC {fmt_num(self.max_dc)})"
+            where = (
+                f" at {fmt_num(self.worst_direction_deg, 3)} deg"
+                if self.worst_direction_deg is not None and not self.disturbance
+                else ""
+            )
+            return (
+                f"{self.mv} stays within its allowed change {what} {span} "
+                f"(max DC {fmt_num(self.max_dc)}{where})"
+            )
         parts = []
         for r in self.ranges:
             if self.disturbance:
@@ -202,8 +211,10 @@ def saturation_verdict(
         else:
             refined.append(r)
     refined.sort(key=lambda r: (not r.steady_state, r.phi_from_deg))
+    worst = int(np.unravel_index(int(np.nanargmax(z)), z.shape)[0])
     return SaturationVerdict(
         mv=str(mv),
+        worst_direction_deg=float(phi[worst]),
         max_dc=float(np.nanmax(z)),
         w_min=float(w[0]),
         w_max=float(w[-1]),
