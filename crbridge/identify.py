@@ -445,7 +445,8 @@ def compare_dynamics(
     DataFrame
         Indexed by (output, input): ``k_heuristic``, ``k_identified``, ``k_ratio``, ``tau_heuristic``,
         ``tau_identified``, ``tau_ratio``, ``theta_heuristic``, ``theta_identified``, ``fit``,
-        ``settled``, ``negligible``, ``k_off``, ``tau_off``, ``theta_off``, ``off`` (any of the three).
+        ``settled``, ``asymmetry`` (of the one-sided gains, NaN without symmetric steps),
+        ``negligible``, ``k_off``, ``tau_off``, ``theta_off``, ``off`` (any of the three).
     """
     fits = identified.fits if isinstance(identified, Identification) else identified
     steps = (
@@ -491,6 +492,7 @@ def compare_dynamics(
                 "theta_identified": theta_i,
                 "fit": float(row["fit"]),
                 "settled": bool(row["settled"]),
+                "asymmetry": float(row["asymmetry"]) if "asymmetry" in row else math.nan,
                 "negligible": bool(small),
                 "k_off": bool(k_off),
                 "tau_off": bool(tau_off),
