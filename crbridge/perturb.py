@@ -52,7 +52,7 @@ from crbridge.execution import (
     spec_key,
 )
 from crbridge.results import ColumnDiagnostics, StudyResult
-from crbridge.study import InputSpec, OutputSpec, StepOptions, Study
+from crbridge.study import ExecutionOptions, InputSpec, OutputSpec, StepOptions, Study
 
 __all__ = ["control_steps", "run_study", "steady_state_gain"]
 
@@ -80,6 +80,25 @@ class _Context:
     floor: np.ndarray
     snapshot: Any
     n_evaluations: int
+
+
+def _open_model(ref: Any, adapter: str | None, options: Mapping[str, Any], run: ExecutionOptions) -> Session:
+    """Open a model for :func:`run_study`: in this process, or in an isolated worker process
+    (``execution.isolate``, see :class:`crbridge.isolation.IsolatedSession`)."""
+    if not run.isolate:
+        return open_session(ref, adapter, dict(options))
+    from crbridge.adapter import ReopenSpec
+    from crbridge.execution import resolve_adapter
+    from crbridge.isolation import IsolatedSession
+
+    if adapter is None:
+        from crbridge.plugins import default_registry
+
+        adapter = default_registry().choose(ref)  # chosen here, opened only in the worker
+    spec = ReopenSpec(adapter=adapter, ref=ref, options=dict(options))
+    session = IsolatedSession(spec, call_timeout=run.call_timeout)
+    session.adapter = resolve_adapter(adapter)  # provenance: the real adapter's name and version
+    return session
 
 
 def _capabilities(session: Session) -> Capabilities:
@@ -596,7 +615,7 @@ def _compute(
     for part in study.parts:
         psession = ctx.session
         if part.model is not None:
-            psession = open_session(part.model, part.adapter, part.adapter_options)
+            psession = _open_model(part.model, part.adapter, part.adapter_options, study.execution)
             extra_sessions.append(psession)
         pctx = _prepare(
             psession, part.name, [(s, "input") for s in part.inputs], part.outputs, study.steps, timeout
@@ -630,7 +649,8 @@ def run_study(
         A :class:`~crbridge.study.Study` or a mapping validated into one.
     session
         An open session of the study's model; ``None``: opened from ``study.model`` with
-        ``study.adapter`` and closed at the end. The session is left at the nominal point.
+        ``study.adapter`` (in an isolated worker process when ``study.execution.isolate``) and
+        closed at the end. The session is left at the nominal point.
     executor
         ``None`` (runs in this process) or any ``concurrent.futures.Executor`` (process pool, Dask's
         ``client.get_executor()``); workers re-open the model from the adapter's re-open spec.
@@ -665,7 +685,7 @@ def run_study(
         if study.model is None:
             msg = "the study names no model (key 'model'); give one or pass an open session="
             raise ValidationError(msg, key="model", value=None, expected="model reference")
-        session = open_session(study.model, study.adapter, study.adapter_options)
+        session = _open_model(study.model, study.adapter, study.adapter_options, study.execution)
     assert session is not None
     extra_sessions: list[Session] = []
     bar = _Progress(
@@ -719,6 +739,7 @@ def _assemble(
     model_hash: str | None,
 ) -> StudyResult:
     import crbridge
+    from crbridge.isolation import IsolatedSession
 
     adapter = getattr(ctx.session, "adapter", None)
     provenance = {
@@ -733,7 +754,10 @@ def _assemble(
             "steps": study.steps.model_dump(mode="json"),
             "gains": study.gains.model_dump(mode="json"),
             "holdups": study.holdups.model_dump(mode="json"),
+            "execution": study.execution.model_dump(mode="json"),
         },
+        "isolated": isinstance(ctx.session, IsolatedSession),
+        "worker_restarts": ctx.session.restarts if isinstance(ctx.session, IsolatedSession) else 0,
         "timestamp": stamp,
         "wall_time_s": time.perf_counter() - t0,
         "model_evaluations": int(n_eval),

@@ -40,6 +40,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from crbridge.errors import StudyFileError, ValidationError
 
 __all__ = [
+    "ExecutionOptions",
     "GainOptions",
     "HoldupOptions",
     "InputSpec",
@@ -267,6 +268,31 @@ class HoldupOptions(_Strict):
     collect: Literal["auto", "always", "never"] = "auto"
 
 
+class ExecutionOptions(_Strict):
+    """Where the model runs (fault isolation, issue 9; docs/reliability.md).
+
+    Attributes
+    ----------
+    isolate
+        Run the model in a separate worker process (:class:`crbridge.isolation.IsolatedSession`):
+        a segfault, abort or hang of the simulator kills only the worker, the run is recorded as
+        failed with its input value and the cause, retried with a smaller step, and the study goes
+        on in a fresh worker. Applies to the sessions :func:`crbridge.run_study` opens itself (the
+        study's and the parts' models); a session passed in is used as it is. Default ``False``.
+    call_timeout
+        Seconds one simulator call may take in the worker before it is killed (``isolate`` only;
+        a solve with ``gains.timeout`` gets that timeout + 5 s).
+    """
+
+    isolate: bool = False
+    call_timeout: float = Field(default=60.0, gt=0)
+
+    @field_validator("call_timeout")
+    @classmethod
+    def _timeout_finite(cls, v: float) -> float:
+        return _finite(v, "call_timeout")  # type: ignore[return-value]
+
+
 class Study(_Strict):
     """A perturbation study (METHODS.md sections 2 and 4).
 
@@ -289,8 +315,9 @@ class Study(_Strict):
         Controlled outputs (rows of P and Pd).
     parts
         Optional component parts, each studied on its own.
-    steps, gains, holdups
-        Engine options (:class:`StepOptions`, :class:`GainOptions`, :class:`HoldupOptions`).
+    steps, gains, holdups, execution
+        Engine options (:class:`StepOptions`, :class:`GainOptions`, :class:`HoldupOptions`,
+        :class:`ExecutionOptions`).
     analysis, report
         Optional tables for later stages (extension point, see the module docstring).
     """
@@ -306,6 +333,7 @@ class Study(_Strict):
     steps: StepOptions = Field(default_factory=StepOptions)
     gains: GainOptions = Field(default_factory=GainOptions)
     holdups: HoldupOptions = Field(default_factory=HoldupOptions)
+    execution: ExecutionOptions = Field(default_factory=ExecutionOptions)
     analysis: dict[str, Any] | None = None
     report: dict[str, Any] | None = None
 

@@ -40,8 +40,10 @@ def _canonical(obj: Any) -> bytes:
 
 def study_state_hash(study: Study, nominal: dict[str, dict[str, float]], model_hash: str | None) -> str:
     """Hash of everything that determines the runs: study definition, nominal inputs, model file."""
+    definition = study.to_dict()
+    definition.pop("execution", None)  # where runs execute does not change them: resume either way
     payload = {
-        "study": study.to_dict(),
+        "study": definition,
         "nominal": {ctx: {k: float(v).hex() for k, v in vals.items()} for ctx, vals in nominal.items()},
         "model_sha256": model_hash,
     }
