@@ -36,7 +36,9 @@ Metrics (all from the scaled gains; inputs scaled by their allowed changes, METH
 
 Bookkeeping columns: ``seconds`` (wall time of the evaluation), ``model_evaluations`` (model
 right-hand-side / FMU derivative evaluations counted by the adapter's solver; Jacobian calls are
-not included), ``cached``.
+not included), ``restarted`` (the warm start converged to a state outside the model's declared
+bounds, e.g. a negative concentration, so the design was solved again from the freshly opened
+model's state), ``cached``.
 """
 
 from __future__ import annotations
@@ -257,8 +259,11 @@ class Evaluator:
     Notes
     -----
     *Warm start.* The session is left at the nominal point of the last design, so the nominal solve
-    of the next design starts from that converged state (METHODS.md section 4); a design that fails
-    closes the session and the next one starts from a freshly opened model.
+    of the next design starts from that converged state (METHODS.md section 4). When that solve
+    lands on a state outside the model's declared state bounds (a far jump between designs can
+    reach a non-physical root), the design is solved again from the freshly opened state
+    (``restarted``); still outside, it fails with :class:`~crbridge.errors.ConvergenceError`. A
+    design that fails closes the session and the next one starts from a freshly opened model.
     *Design values.* Every name a design sets is reset to the model's own value in later designs
     that do not set it, so the result of a design never depends on which designs came before
     (other than through the warm start). A design may set a study input only when the study gives
@@ -312,6 +317,8 @@ class Evaluator:
         self._session: Session | None = None
         self._fresh: Any = None  # snapshot of the freshly opened session (rewind target)
         self._defaults: dict[str, float] = {}  # model's own values of every name a design has set
+        self._warm = False  # the session has been moved by an evaluation since it was opened/rewound
+        self._bounds: tuple[list[str], np.ndarray, np.ndarray] | None = None
 
     # --- configuration ------------------------------------------------------------------------
     def _adapter_name(self) -> str:
@@ -407,12 +414,14 @@ class Evaluator:
             return
         try:
             self._session.restore(self._fresh)
+            self._warm = False
         except Exception:  # a session that cannot restore any more: start again
             self.reset()
 
     def reset(self) -> None:
         """Close the session; the next evaluation starts from a freshly opened model."""
         session, self._session, self._fresh = self._session, None, None
+        self._warm = False
         if session is not None:
             with contextlib.suppress(Exception):  # a broken simulator must not hide the error at hand
                 session.close()
@@ -482,17 +491,66 @@ class Evaluator:
         if values:
             session.set_values(values)
 
+    def _state_bounds(self, session: Session) -> tuple[list[str], np.ndarray, np.ndarray]:
+        if self._bounds is None:
+            from crbridge.adapter import Causality
+
+            states = [
+                v
+                for v in session.variables()
+                if v.causality is Causality.STATE and (np.isfinite(v.lower) or np.isfinite(v.upper))
+            ]
+            self._bounds = (
+                [v.name for v in states],
+                np.array([v.lower for v in states], dtype=float),
+                np.array([v.upper for v in states], dtype=float),
+            )
+        return self._bounds
+
+    def _outside_bounds(self, session: Session, result: Any) -> dict[str, float]:
+        """States of the converged nominal point outside their declared bounds (name -> value)."""
+        names, lower, upper = self._state_bounds(session)
+        if not names:
+            return {}
+        jac = result.jacobian
+        if jac is not None and set(names) <= set(jac["states"]):
+            where = {n: i for i, n in enumerate(jac["states"])}
+            x = np.array([jac["x_nominal"][where[n]] for n in names], dtype=float)
+        else:
+            x = np.asarray(session.get_array(names), dtype=float)
+        bad = (x < lower) | (x > upper)
+        return {n: float(v) for n, v, b in zip(names, x, bad, strict=True) if b}
+
     def _compute(self, design: dict[str, float]) -> dict[str, Any]:
+        """Evaluate one design on the warm session; retry once from the fresh state when the warm
+        start converged to a state outside the model's declared bounds (a non-physical root)."""
         from crbridge.perturb import run_study
 
         t0 = time.perf_counter()
         session = self.session
         self._apply(session, design)
         result = run_study(self.study, session=session)
-        metrics = self._metrics(result, session)
         n_eval = int(result.provenance.get("model_evaluations", 0))
+        bad = self._outside_bounds(session, result)
+        restarted = False
+        if bad and self._warm:
+            self.rewind()
+            session = self.session
+            self._apply(session, design)
+            result = run_study(self.study, session=session)
+            n_eval += int(result.provenance.get("model_evaluations", 0))
+            bad = self._outside_bounds(session, result)
+            restarted = True
         self.stats.evaluations["model"] += n_eval
-        metrics.update(seconds=time.perf_counter() - t0, model_evaluations=n_eval)
+        if bad:
+            msg = (
+                f"design {design} converged to state(s) outside their declared bounds {bad} "
+                f"({'also ' if restarted else ''}from the model's start values): no physical steady state"
+            )
+            raise ConvergenceError(msg, design=design, states=bad)
+        metrics = self._metrics(result, session)
+        self._warm = True
+        metrics.update(seconds=time.perf_counter() - t0, model_evaluations=n_eval, restarted=restarted)
         return metrics
 
     def _metrics(self, result: Any, session: Session) -> dict[str, Any]:

@@ -88,6 +88,52 @@ def _as_connection(item: Connection | Sequence[Any] | Mapping[str, Any]) -> Conn
     return Connection(str(src), str(dst), g)
 
 
+def _back_edges(n: int, edges: set[tuple[int, int]]) -> set[tuple[int, int]]:
+    """Edges closing a cycle in a depth-first search (removing them leaves the graph acyclic)."""
+    succ: dict[int, list[int]] = {k: [] for k in range(n)}
+    for a, b in sorted(edges):
+        succ[a].append(b)
+    state = [0] * n  # 0 new, 1 on the stack, 2 done
+    back: set[tuple[int, int]] = set()
+    for root in range(n):
+        if state[root]:
+            continue
+        stack = [(root, iter(succ[root]))]
+        state[root] = 1
+        while stack:
+            node, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                state[node] = 2
+                stack.pop()
+            elif state[nxt] == 1:
+                back.add((node, nxt))
+            elif state[nxt] == 0:
+                state[nxt] = 1
+                stack.append((nxt, iter(succ[nxt])))
+    return back
+
+
+def _topological_order(n: int, edges: set[tuple[int, int]]) -> list[int]:
+    """Kahn's order of an acyclic graph, ties broken by index (parts keep their given order)."""
+    indeg = [0] * n
+    succ: dict[int, list[int]] = {k: [] for k in range(n)}
+    for a, b in edges:
+        succ[a].append(b)
+        indeg[b] += 1
+    ready = sorted(k for k in range(n) if indeg[k] == 0)
+    order: list[int] = []
+    while ready:
+        node = ready.pop(0)
+        order.append(node)
+        for b in sorted(succ[node]):
+            indeg[b] -= 1
+            if indeg[b] == 0:
+                ready.append(b)
+        ready.sort()
+    return order
+
+
 class _Structure:
     """Frozen interconnection data: index maps and constant selection matrices."""
 
@@ -164,39 +210,70 @@ class _Structure:
             msg = f"outputs name the same part output more than once: {self.outputs}"
             raise FlowsheetError(msg, value=self.outputs)
 
-        # per-part slices of C and E
+        # tear the loops: connections along DFS back edges of the part graph (self-loops included)
+        part_of_in = np.array([k for k, m in enumerate(self.models) for _ in m.inputs], dtype=int)
+        part_of_z = np.array([k for k, m in enumerate(self.models) for _ in m.outputs], dtype=int)
+        dst_idx, src_idx = np.nonzero(conn)
+        edges = {(int(part_of_z[z]), int(part_of_in[i])) for i, z in zip(dst_idx, src_idx, strict=True)}
+        back = _back_edges(len(self.models), edges)
+        torn = [
+            (int(i), int(z), float(conn[i, z]))
+            for i, z in zip(dst_idx, src_idx, strict=True)
+            if (int(part_of_z[z]), int(part_of_in[i])) in back
+        ]
+        dag = conn.copy()
+        for i, z, _ in torn:
+            dag[i, z] = 0.0
+        self.order = _topological_order(len(self.models), edges - back)
+        self.n_ext = len(ext)
+        self.n_tear = len(torn)
+        self.tear_src = np.array([z for _, z, _ in torn], dtype=int)
+        self.tear_gain = np.array([g for _, _, g in torn], dtype=float)
+        #: torn connections, for reports: (source output, target input, gain)
+        self.tears = [(self.z_names[z], in_names[i], g) for i, z, g in torn]
+        aug = np.zeros((n_in, self.n_ext + self.n_tear))
+        aug[:, : self.n_ext] = sel
+        for k, (i, _, _) in enumerate(torn):
+            aug[i, self.n_ext + k] = 1.0
+
+        # per-part slices of the acyclic connections and of the (augmented) external inputs
         self.conn_blocks: list[np.ndarray] = []
         self.ext_blocks: list[np.ndarray] = []
         k = 0
         for model in self.models:
             nu = len(model.inputs)
-            self.conn_blocks.append(conn[k : k + nu])
-            self.ext_blocks.append(sel[k : k + nu])
+            self.conn_blocks.append(dag[k : k + nu])
+            self.ext_blocks.append(aug[k : k + nu])
             k += nu
-        self.has_connections = bool(np.any(conn))
-        self.n_ext = len(ext)
         self._cache_key: bytes | None = None
         self._cache_val: np.ndarray | None = None
 
     def solve(self, s: np.ndarray) -> np.ndarray:
-        """Responses of the selected outputs to every external input: (n_s, n_out, n_ext), complex."""
+        """Responses of the selected outputs to every external input: (n_s, n_out, n_ext), complex.
+
+        The parts are evaluated in topological order of the part graph with the loops torn; each
+        torn connection becomes an extra input tau_k, so that every output is z = A u + B tau by plain
+        products of part blocks. Closing the torn connections, tau = g (A_T u + B_T tau), leaves one
+        small solve per frequency, of the size of the tear set (det(I - G_int) = det(I - g B_T),
+        so its singularity is that of the whole interconnection).
+        """
         s = np.atleast_1d(np.asarray(s, dtype=complex)).ravel()
         key = s.tobytes()
         if self._cache_key == key and self._cache_val is not None:
             return self._cache_val
         nf, nz = s.size, len(self.z_names)
-        g_int = np.zeros((nf, nz, nz), dtype=complex)
-        g_ext = np.zeros((nf, nz, self.n_ext), dtype=complex)
-        for name, model, rows, cb, eb in zip(
-            self.part_names, self.models, self.z_slices, self.conn_blocks, self.ext_blocks, strict=True
-        ):
+        n_aug = self.n_ext + self.n_tear
+        z = np.zeros((nf, nz, n_aug), dtype=complex)
+        for p in self.order:
+            name, model, rows = self.part_names[p], self.models[p], self.z_slices[p]
+            cb, eb = self.conn_blocks[p], self.ext_blocks[p]
             gp = np.asarray(model.evaluate(s), dtype=complex)
             if gp.shape != (nf, rows.stop - rows.start, cb.shape[0]):
                 msg = (
-                    f"part evaluate() returned shape {gp.shape}, expected "
+                    f"part {name!r}: evaluate() returned shape {gp.shape}, expected "
                     f"{(nf, rows.stop - rows.start, cb.shape[0])}"
                 )
-                raise FlowsheetError(msg, value=gp.shape)
+                raise FlowsheetError(msg, part=name, value=gp.shape)
             finite = np.isfinite(gp).all(axis=(1, 2))
             if not finite.all():
                 k = int(np.flatnonzero(~finite)[0])
@@ -205,17 +282,19 @@ class _Structure:
                     "at s = 0?); evaluate the flowsheet at other frequencies"
                 )
                 raise FlowsheetError(msg, part=name, s=complex(s[k]))
-            if self.has_connections:
-                g_int[:, rows, :] = gp @ cb
-            g_ext[:, rows, :] = gp @ eb
-        if self.has_connections:
-            m = np.eye(nz)[None, :, :] - g_int
-            z = self._solve_checked(m, g_ext, s)
-        else:
-            z = g_ext
-        out = z[:, self.out_rows, :]
-        self._cache_key, self._cache_val = key, out
-        return out
+            used = np.flatnonzero(np.any(cb != 0, axis=0))
+            v = np.broadcast_to(eb, (nf, *eb.shape)).astype(complex)
+            if used.size:
+                v = v + cb[:, used] @ z[:, used, :]
+            z[:, rows, :] = gp @ v
+        out_u = z[:, self.out_rows, : self.n_ext]
+        if self.n_tear:
+            zs = z[:, self.tear_src, :] * self.tear_gain[None, :, None]
+            m = np.eye(self.n_tear)[None, :, :] - zs[:, :, self.n_ext :]
+            tau = self._solve_checked(m, zs[:, :, : self.n_ext], s)
+            out_u = out_u + z[:, self.out_rows, self.n_ext :] @ tau
+        self._cache_key, self._cache_val = key, out_u
+        return out_u
 
     def _where(self, sk: complex) -> str:
         return f"omega = {sk.imag:.6g} rad/{self.time_unit}" if sk.real == 0 else f"s = {sk:.6g}"
@@ -249,8 +328,8 @@ class _Structure:
         k = int(np.flatnonzero(bad)[0])
         sk = complex(s[k])
         msg = (
-            f"the interconnection I - G_int is singular at {self._where(sk)} "
-            f"(condition number {cond[k]:.3g}; "
+            f"the interconnection I - G_int is singular at {self._where(sk)} (torn loop system "
+            f"condition number {cond[k]:.3g}; "
             f"{int(bad.sum())} of {s.size} frequencies affected): a loop of connections has unit gain there"
         )
         raise FlowsheetError(msg, s=sk, cond=float(cond[k]), n_singular=int(bad.sum()))

@@ -45,14 +45,9 @@ DEFAULT_OPEN_TIMEOUT_S = 120.0
 
 
 def _open_from_spec(spec: ReopenSpec) -> Session:
-    from crbridge.plugins import open_model
+    from crbridge.execution import open_from_spec
 
-    session = open_model(spec.ref, adapter=spec.adapter, **dict(spec.options))
-    if spec.state is not None:
-        session.restore(spec.state)
-    if spec.values:
-        session.set_values(dict(spec.values))
-    return session
+    return open_from_spec(spec)
 
 
 def _worker_main(conn: Any, spec: ReopenSpec) -> None:  # pragma: no cover - runs in the child
@@ -109,7 +104,7 @@ class IsolatedSession(Session):
     restart
         Start a fresh worker on the next call after a crash or timeout (default ``True``).
     capabilities
-        Capabilities of the wrapped adapter (default: looked up from the registered adapter).
+        Capabilities to expose (default: those the session in the worker reports).
 
     Notes
     -----
@@ -141,14 +136,11 @@ class IsolatedSession(Session):
         self._proc: Any = None
         self._conn: Any = None
         self._closed = False
-        if capabilities is None:
-            from crbridge.plugins import get_adapter
-
-            capabilities = get_adapter(spec.adapter).capabilities
-        self.capabilities = capabilities
         self.time_unit = "min"
         self._start()
         self.time_unit = str(self._call("__getattribute__", "time_unit"))
+        # the worker's session says what it can really do (an FMU narrows its adapter's maximum)
+        self.capabilities = capabilities or self._call("__getattribute__", "capabilities")
 
     # --- worker management ----------------------------------------------------------------
     def _start(self) -> None:

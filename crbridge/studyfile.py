@@ -205,6 +205,11 @@ class HeuristicOptions(_Strict):
     enabled
         Build dynamics from the holdups the adapter reports (a steady-state-only analysis when off
         or when there are no holdups).
+    source
+        ``"holdups"`` (default: the short-cut heuristics of METHODS.md section 5) or ``"jacobian"``:
+        the exact linearisation P(s) = C (sI - A)^-1 B + D from the adapter's Jacobian at the
+        nominal point (METHODS.md section 3; needs ``gains.method = "auto"`` or ``"exact"`` and an
+        adapter with the ``jacobian`` capability), for checking the heuristic picture.
     identify
         Also step the model dynamically (adapters with dynamic stepping) and fit first order plus
         dead time per pair, for the heuristic vs identified table.
@@ -222,6 +227,7 @@ class HeuristicOptions(_Strict):
     """
 
     enabled: bool = True
+    source: Literal["holdups", "jacobian"] = "holdups"
     identify: bool = False
     identify_horizon: float | None = Field(default=None, gt=0)
     overrides: list[DynamicsOverride] = Field(default_factory=list)

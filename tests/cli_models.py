@@ -43,3 +43,25 @@ class SlowLinear(ExplicitModel):
                 msg = f"model cannot be evaluated at {fail} = {u[k]}"
                 raise ValueError(msg)
         return G @ np.asarray(u, dtype=float)
+
+
+class TwoParts(ExplicitModel):
+    """A plant of two parts joined by an intermediate stream ``m`` (for the parts + connections path).
+
+    Part A: ``m = 2 u1 + 0.5 d1``. Part B: ``y = 3 m_in + u2``, where ``m_in`` is the intermediate
+    input that a connection ``A.m -> B.m_in`` ties to ``m``. The whole plant is therefore
+    ``P = [[2, 0], [6, 1]]``, ``Pd = [[0.5], [1.5]]`` for outputs ``(m, y)``, inputs ``(u1, u2 | d1)``.
+    """
+
+    inputs = (
+        var("u1", "", 1.0, -10.0, 10.0),
+        var("u2", "", 1.0, -10.0, 10.0),
+        var("d1", "", 0.0, -10.0, 10.0),
+        var("m_in", "", 2.0, -100.0, 100.0),
+    )
+    outputs = (var("m", ""), var("y", ""))
+
+    def h(self, u: np.ndarray) -> np.ndarray:
+        """``[m, y]``."""
+        u1, u2, d1, m_in = u
+        return np.array([2.0 * u1 + 0.5 * d1, 3.0 * m_in + u2])

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import base64
+import tomllib
+from pathlib import Path
 import re
 
 import numpy as np
@@ -194,3 +196,80 @@ def test_text_summary_and_json_dict(shell):
     d = shell.to_dict()
     assert d["gains"]["index"] == ["y1", "y2"]
     assert d["saturation"][0]["mv"] == "u1"
+
+
+PARTS_STUDY = """
+name = "two parts"
+model = "cli_models:TwoParts"
+adapter = "python"
+[gains]
+method = "fd"
+[[manipulated]]
+name = "u1"
+allowed_change = 1.0
+[[manipulated]]
+name = "u2"
+allowed_change = 2.0
+[[disturbances]]
+name = "d1"
+allowed_change = 0.5
+[[controlled]]
+name = "m"
+[[controlled]]
+name = "y"
+[[parts]]
+name = "A"
+inputs = [{ name = "u1", allowed_change = 1.0 }, { name = "d1", allowed_change = 0.5 }]
+outputs = ["m"]
+[[parts]]
+name = "B"
+inputs = [{ name = "m_in", allowed_change = 2.0 }, { name = "u2", allowed_change = 2.0 }]
+outputs = ["y"]
+[[connections]]
+from = "A.m"
+to = "B.m_in"
+"""
+
+
+def test_model_parts_are_recombined_by_the_connections(tmp_path, monkeypatch):
+    """Part gains from the engine, joined by A.m -> B.m_in, give the whole plant's gains."""
+    import sys
+    from pathlib import Path
+
+    from crbridge.report.runner import run_study_file
+    from crbridge.studyfile import load_study
+
+    monkeypatch.syspath_prepend(str(Path(__file__).parent))
+    monkeypatch.setenv("CRB_SLOW_SECONDS", "0")
+    p = tmp_path / "parts.toml"
+    p.write_text(PARTS_STUDY)
+    out = run_study_file(load_study(p), out=tmp_path / "o", progress=False, log=lambda _t: None)
+    a = out.analysis
+    # scaled by the allowed changes: u1 x 1, u2 x 2, d1 x 0.5
+    np.testing.assert_allclose(a.gains.to_numpy(), [[2.0, 0.0], [6.0, 2.0]], rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(a.gains_d.to_numpy(), [[0.25], [0.75]], rtol=1e-6)
+    # the whole-model gains from the engine (y does not see u1 there: m_in is held) differ, which shows
+    # that the recombined plant, not the raw model, was analysed
+    assert out.result.P.loc["y", "u1"] == pytest.approx(0.0, abs=1e-9)
+    assert not a.dynamic and any("no holdup data" in n for n in a.notes)
+    assert "cli_models" in sys.modules
+
+
+def test_linearised_dynamics_reproduce_the_pg_cstr_transfer_function(tmp_path, cases):
+    """heuristics.source = "jacobian": P(s) = C (sI - A)^-1 Bu from the engine's exact path."""
+    from crbridge.perturb import run_study
+    from crbridge.report.runner import build_plant
+    from crbridge.studyfile import parse_study
+
+    text = (Path(__file__).parents[1] / "examples" / "pg_cstr.toml").read_text()
+    text = text.replace("identify = true", 'source = "jacobian"')
+    study = parse_study(tomllib.loads(text), file=tmp_path / "s.toml", text=text)
+    result = run_study(study.engine_study())
+    P, Pd, dynamic, notes, _ = build_plant(study, result)
+    assert dynamic and "exact linearisation" in notes[0]
+    exp = cases["pg_cstr"]["expected"]
+    w = np.array([0.01, 0.1, 1.0, 10.0])
+    s = 1j * w
+    ref = np.polyval(exp["P_num"], s) / np.polyval(exp["P_den"], s)  # scaled by Sx = 82.4 (output)
+    got = P.freqresp(w)[:, 0, 0] / cases["pg_cstr"]["scaling"]["Sx"][1]
+    np.testing.assert_allclose(got, ref, rtol=0.01)

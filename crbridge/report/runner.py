@@ -200,6 +200,8 @@ def build_plant(study: Any, result: Any) -> tuple[Any, Any, bool, list[str], Any
     ranges = dict(result.allowed_change)
     cvs = list(result.outputs)
     unit = str(result.provenance.get("time_unit", "min") or "min")
+    if study.heuristics.enabled and study.heuristics.source == "jacobian":
+        return (*_linearised_plant(result, mvs, dvs, ranges, unit), None)  # type: ignore[return-value]
     if study.parts and study.connections:
         return (*_parts_plant(study, result, ranges), None)  # type: ignore[return-value]
     holdups = dict(result.holdups or {})
@@ -237,6 +239,42 @@ def build_plant(study: Any, result: Any) -> tuple[Any, Any, bool, list[str], Any
     P = model.select(inputs=mvs).scaled({m: ranges[m] for m in mvs})
     Pd = model.select(inputs=dvs).scaled({d: ranges[d] for d in dvs}) if dvs else None
     return P, Pd, True, notes, model
+
+
+def _linearised_plant(
+    result: Any, mvs: list[str], dvs: list[str], ranges: dict[str, float], unit: str
+) -> tuple[Any, Any, bool, list[str]]:
+    """Exact linear P(s), Pd(s) from the Jacobian at the nominal point (METHODS.md section 3)."""
+    from crbridge.lti import TransferMatrix
+
+    if result.jacobian is None:
+        msg = (
+            "heuristics.source = 'jacobian' needs the exact gains path: set gains.method = 'auto' or "
+            "'exact' and use an adapter with the 'jacobian' capability"
+        )
+        raise ValidationError(msg, key="heuristics.source", value="jacobian")
+    ss = result.state_space(scaled=False)
+    states = list(ss["A"].index)
+    outs = list(ss["C"].index)
+    A, C = ss["A"].to_numpy(), ss["C"].to_numpy()
+
+    def tm(B: pd.DataFrame, D: pd.DataFrame, names: list[str]) -> Any:
+        model = TransferMatrix.from_state_space(
+            A,
+            B[names].to_numpy(),
+            C,
+            D[names].to_numpy(),
+            inputs=names,
+            outputs=outs,
+            states=states,
+            time_unit=unit,
+        )
+        return model.select(outputs=list(result.outputs)).scaled({n: ranges[n] for n in names})
+
+    P = tm(ss["Bu"], ss["Du"], mvs)
+    Pd = tm(ss["Bd"], ss["Dd"], dvs) if dvs else None
+    note = f"dynamics: exact linearisation C (sI - A)^-1 B + D at the nominal point ({len(states)} states)"
+    return P, Pd, True, [note]
 
 
 def _column_ok(result: Any, name: str) -> bool:
@@ -307,6 +345,7 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
 
     notes = []
     parts = {}
+    any_dynamics = False
     for spec in study.parts:
         pres = result.parts[spec.name]
         hold = (pres.holdups or {}).get(spec.name) or (result.holdups or {}).get(spec.name)
@@ -319,6 +358,7 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
             notes.append(f"part {spec.name!r}: no holdup data, steady-state gains only")
             parts[spec.name] = part_model(pres, None, default={"tau": [], "theta": 0.0}, overrides=ov or None)
         else:
+            any_dynamics = True
             parts[spec.name] = part_model(
                 pres, hold, overrides=ov or None, roles=study.heuristics.roles or None
             )
@@ -332,7 +372,9 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
         ranges=ranges,
     )
     P, Pd = fs.plant(scaled=True)
-    return P, (Pd if study.disturbances else None), True, notes
+    if not any_dynamics:
+        notes.append("steady-state analysis only: no part has holdup data")
+    return P, (Pd if study.disturbances else None), any_dynamics, notes
 
 
 # --- identification (heuristic vs identified) --------------------------------------------------------
