@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import base64
+import re
 import tomllib
 from pathlib import Path
-import re
 
 import numpy as np
 import pandas as pd
@@ -251,7 +251,8 @@ def test_model_parts_are_recombined_by_the_connections(tmp_path, monkeypatch):
     # the whole-model gains from the engine (y does not see u1 there: m_in is held) differ, which shows
     # that the recombined plant, not the raw model, was analysed
     assert out.result.P.loc["y", "u1"] == pytest.approx(0.0, abs=1e-9)
-    assert not a.dynamic and any("no holdup data" in n for n in a.notes)
+    assert not a.dynamic
+    assert any("no holdup data" in n for n in a.notes)
     assert "cli_models" in sys.modules
 
 
@@ -265,8 +266,9 @@ def test_linearised_dynamics_reproduce_the_pg_cstr_transfer_function(tmp_path, c
     text = text.replace("identify = true", 'source = "jacobian"')
     study = parse_study(tomllib.loads(text), file=tmp_path / "s.toml", text=text)
     result = run_study(study.engine_study())
-    P, Pd, dynamic, notes, _ = build_plant(study, result)
-    assert dynamic and "exact linearisation" in notes[0]
+    P, _Pd, dynamic, notes, _ = build_plant(study, result)
+    assert dynamic
+    assert "exact linearisation" in notes[0]
     exp = cases["pg_cstr"]["expected"]
     w = np.array([0.01, 0.1, 1.0, 10.0])
     s = 1j * w
