@@ -375,3 +375,59 @@ def test_integrating_part_at_zero_frequency_is_named() -> None:
     np.testing.assert_allclose(P.freqresp([0.5])[0, 0, 0], 1 / 0.5j)
     with pytest.raises(FlowsheetError, match=r"part 'tank' is not finite at omega = 0"):
         P.freqresp([0.0, 0.5])
+
+
+def test_random_multi_loop_flowsheet_against_dense_solve() -> None:
+    """Several recycles, a self-loop and cross links: compare with z = (I - G_int)^-1 G_ext built here."""
+    rng = np.random.default_rng(7)
+    n_parts, ins, outs = 6, ["a", "b", "c"], ["p", "q"]
+    parts = {
+        f"U{k}": TransferMatrix(
+            [
+                [
+                    {"k": rng.uniform(-0.6, 0.6), "tau": [rng.uniform(1, 8)], "theta": rng.uniform(0, 2)}
+                    for _ in ins
+                ]
+                for _ in outs
+            ],
+            inputs=ins,
+            outputs=outs,
+        )
+        for k in range(n_parts)
+    }
+    conns = [
+        ("U0.p", "U1.a", 1.0),
+        ("U1.p", "U2.a", 1.0),
+        ("U2.p", "U3.a", 1.0),
+        ("U3.p", "U4.a", 1.0),
+        ("U4.p", "U5.a", 1.0),
+        ("U5.q", "U0.b", 0.5),  # long recycle
+        ("U3.q", "U1.b", -0.7),  # inner recycle
+        ("U2.q", "U2.b", 0.3),  # self-loop
+        ("U4.q", "U3.b", 1.0),  # two-way link U3 <-> U4
+        ("U0.q", "U4.b", 1.0),  # forward cross link
+    ]
+    mvs = ["U0.a", "U0.c", "U3.c"]
+    dvs = ["U1.c", "U2.c", "U4.c", "U5.b", "U5.c"]
+    outputs = ["U5.p", "U2.q", "U4.p"]
+    fs = Flowsheet(parts, conns, mvs=mvs, dvs=dvs, outputs=outputs)
+    P, Pd = fs.plant()
+    w = np.logspace(-2, 0.5, 25)
+    s = 1j * w
+    # dense reference
+    z_names = [f"{p}.{o}" for p in parts for o in outs]
+    in_names = [f"{p}.{i}" for p in parts for i in ins]
+    ext = mvs + dvs
+    G = np.zeros((w.size, len(z_names), len(in_names)), complex)
+    for k, model in enumerate(parts.values()):
+        G[:, 2 * k : 2 * k + 2, 3 * k : 3 * k + 3] = model.evaluate(s)
+    C = np.zeros((len(in_names), len(z_names)))
+    for src, dst, g in conns:
+        C[in_names.index(dst), z_names.index(src)] += g
+    E = np.zeros((len(in_names), len(ext)))
+    for j, e in enumerate(ext):
+        E[in_names.index(e), j] = 1.0
+    z = np.linalg.solve(np.eye(len(z_names)) - G @ C, G @ E)
+    rows = [z_names.index(o) for o in outputs]
+    np.testing.assert_allclose(P.freqresp(w), z[:, rows, : len(mvs)], rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(Pd.freqresp(w), z[:, rows, len(mvs) :], rtol=1e-10, atol=1e-13)
