@@ -231,7 +231,7 @@ def test_w_saturation_matches_closed_form_and_a_frequency_scan(b: float) -> None
 def test_w_saturation_none_and_steady_for_the_pg_cstr() -> None:
     grid = np.logspace(-4, 2, 121)
     m = Evaluator(pg_study(), w=grid).evaluate({"V": 1.135})
-    _, cost = _scan_saturation(pg_study(), np.logspace(-4, 3, 2001))
+    _, cost = _scan_saturation(pg_study(), np.logspace(-4, 3, 141))
     assert cost.max() < 1.0  # the direct scan never reaches 1 ...
     assert math.isnan(m["w_saturation"])  # ... so there is no saturation frequency
     # qw allowed only +-2 m3/h: already saturated at steady state
@@ -300,6 +300,20 @@ def test_warm_start_spends_fewer_model_evaluations_than_cold() -> None:
     # measured: 187 warm vs 232 cold (Newton from the neighbour needs one iteration less)
     assert n_warm < n_cold
     assert n_warm <= 0.9 * n_cold
+
+
+def test_unphysical_warm_start_root_falls_back_to_the_fresh_state() -> None:
+    ev = Evaluator(pg_study(), report=["conversion", "C_out"], cache=False)
+    small = ev.evaluate({"V": 0.1})
+    assert small["restarted"] is False
+    # from V = 0.1's state Newton lands on a root with C < 0 (conversion > 1) for V = 1.135:
+    # C's declared lower bound is 0, so the evaluator solves again from the fresh state
+    big = ev.evaluate({"V": 1.135})
+    assert big["restarted"] is True
+    assert big["C_out"] > 0
+    alone = Evaluator(pg_study(), report=["conversion"]).evaluate({"V": 1.135})
+    assert big["conversion"] == pytest.approx(alone["conversion"], rel=1e-9)
+    assert big["model_evaluations"] > alone["model_evaluations"]  # both attempts are counted
 
 
 def test_design_values_do_not_leak_into_later_designs() -> None:

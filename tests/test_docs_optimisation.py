@@ -1,0 +1,100 @@
+"""The code in docs/optimisation.md runs, in order, and supports what the page says."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+PAGE = Path(__file__).resolve().parents[1] / "docs" / "optimisation.md"
+
+
+def _blocks() -> list[str]:
+    return re.findall(r"```python\n(.*?)```", PAGE.read_text(encoding="utf-8"), flags=re.S)
+
+
+@pytest.fixture(scope="module")
+def namespace(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    import matplotlib.pyplot as plt
+
+    folder = tmp_path_factory.mktemp("docs-optimisation")
+    ns: dict = {"__name__": "docs_optimisation"}
+    cwd = Path.cwd()
+    try:
+        import os
+
+        os.chdir(folder)
+        for i, code in enumerate(_blocks()):
+            exec(compile(code, f"{PAGE.name}[block {i}]", "exec"), ns)
+    finally:
+        os.chdir(cwd)
+    ns["_folder"] = folder
+    yield ns
+    plt.close("all")
+
+
+def test_page_has_the_three_examples() -> None:
+    text = PAGE.read_text(encoding="utf-8")
+    assert len(_blocks()) >= 4
+    for heading in ("## (a)", "## (b)", "## (c)"):
+        assert heading in text
+
+
+def test_single_vs_two_cstr_comparison(namespace: dict) -> None:
+    single, train = namespace["single"], namespace["train"]
+    # the page's statements, recomputed from the metrics
+    assert single["dc_ss[qw]"] == pytest.approx(0.741, abs=5e-4)
+    assert train["dc_ss[qw1]"] == pytest.approx(0.783, abs=5e-4)
+    assert train["dc_ss[qw2]"] == pytest.approx(0.555, abs=5e-4)
+    assert namespace["easier"] == "one CSTR"
+    assert train["rga_number"] == pytest.approx(0.0, abs=1e-9)
+    assert train["niederlinski"] == pytest.approx(1.0, abs=1e-9)
+    assert train["conversion"] > single["conversion"]
+    assert train["V1"] + train["V2"] == pytest.approx(0.59 * single["V"], abs=0.01)
+    table = namespace["comparison"]
+    assert list(table.columns) == ["one CSTR", "two CSTRs"]
+    assert table.loc["worst DC, qw / qw1", "two CSTRs"] == train["dc_ss[qw1]"]
+
+
+def test_smallest_volume_meets_both_constraints(namespace: dict) -> None:
+    V = namespace["V_min"]
+    assert 0.3 < V < 0.4
+    # independently: a fresh study at V_min and slightly below
+    import crbridge
+
+    for vol, ok in ((V * (1 + 1e-4), True), (V * (1 - 1e-3), False)):
+        with crbridge.open_model("pg_cstr", adapter="python", parameters={"V": vol}) as s:
+            s.solve()
+            assert (s.get_values(["conversion"])["conversion"] >= 0.95) is ok
+    assert namespace["best"]["dc_ss"] <= 1.0
+    assert namespace["spec"].stats.misses >= 5
+
+
+def test_tradeoff_figure(namespace: dict) -> None:
+    fig = namespace["fig"]
+    ax, ax2 = fig.axes
+    assert ax.get_xlabel() == "reactor volume V (m3), cost proxy"
+    assert "worst steady DC of qw" in ax.get_ylabel()
+    assert ax2.get_ylabel() == "conversion (-)"
+    line = ax.get_lines()[0]
+    assert len(line.get_xdata()) == 23
+    np.testing.assert_allclose(line.get_xdata(), np.linspace(0.25, 3.0, 23))
+    np.testing.assert_allclose(line.get_ydata(), namespace["curve"]["dc_ss[qw]"])
+    assert len(ax2.get_lines()[0].get_ydata()) == 23
+    assert np.all(np.diff(ax2.get_lines()[0].get_ydata()) > 0)  # conversion grows with volume
+    assert max(line.get_ydata()) < 1.0
+    png = namespace["_folder"] / "pg_cstr_tradeoff.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert png.stat().st_size > 10_000
+
+
+def test_parallel_sweep_on_the_page(namespace: dict) -> None:
+    serial, parallel = namespace["serial"], namespace["parallel"]
+    assert len(serial) == 8
+    assert (serial["error"] == "").all()
+    assert not math.isnan(float(serial["dc_ss"].iloc[0]))
+    assert serial["conversion"].isna().all() if "conversion" in serial else True
+    assert serial["dc_ss"].equals(parallel["dc_ss"])
