@@ -10,9 +10,13 @@ evaluate at any complex frequencies by solving the interconnection
 
     z = G_int(s) z + G_ext(s) u_ext   ->   z = (I - G_int(s))^-1 G_ext(s) u_ext
 
-for all frequencies at once (a batched ``numpy.linalg`` solve), where z stacks every part output.
-Series connections, recycles and two-way heat integration are all handled by the same solve; delays
-stay exact because each part evaluates ``exp(-s theta)`` directly.
+for all frequencies at once, where z stacks every part output. The solve is organised by the
+topology: the loops of the part graph are torn (connections along depth-first back edges), the
+parts are evaluated in topological order as products of their blocks, and only the torn
+connections are closed by a batched ``numpy.linalg`` solve of the size of the tear set (series
+connections need no solve at all; recycles and two-way heat integration a small one). The result
+equals the dense solve of the equation above. Delays stay exact because each part evaluates
+``exp(-s theta)`` directly.
 
 Naming: a part variable is ``"part.variable"``. An external input or output may be given by its bare
 name when that is unambiguous: a bare external input feeds every *unconnected* part input of that
