@@ -440,8 +440,15 @@ def resolve_rules(
                 raise ValidationError(msg, key=str(key))
             if what == "overrides" and isinstance(value, Mapping) and pair in table:
                 base = table[pair]
+                given = ", ".join(sorted(value))
                 value = PairRule.coerce(
-                    {"theta": base.theta, "tau": base.tau, "lead": base.lead, **dict(value)}, "user override"
+                    {
+                        "theta": base.theta,
+                        "tau": base.tau,
+                        "lead": base.lead,
+                        **dict(value),
+                        "source": f"user override of {given}; otherwise {base.source}",
+                    }
                 )
             table[pair] = PairRule.coerce(value, "user rule" if what == "rules" else "user override")  # type: ignore[index]
     missing = sorted(pairs - set(table))

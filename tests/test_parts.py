@@ -85,8 +85,10 @@ def test_part_model_from_dataframe_with_override(holdup: ColumnHoldup, gains: pd
     assert G.inputs == ["L", "V", "F", "zF"]
     np.testing.assert_allclose(G.gain_matrix(), gains.to_numpy())
     assert G.element("xB", "V").theta == pytest.approx(0.5)
-    # the dict override keeps the default lag
+    # the dict override keeps the default lag, and the rule table says so
     assert G.element("xB", "V").tau == G.element("xB", "L").tau
+    table = resolve_rules(["xB"], ["V"], holdup, overrides={("xB", "V"): {"theta": 0.5}})
+    assert table[("xB", "V")].source.startswith("user override of theta; otherwise column")
     assert G.element("xD", "L").tau == (3.0,)
     # frequency response of one element computed by hand
     el = G.element("xB", "L")
