@@ -358,6 +358,11 @@ class FlowsheetPlant(FrequencyModel):
         self.time_unit = structure.time_unit
 
     @property
+    def tears(self) -> list[tuple[str, str, float]]:
+        """Connections torn to break the loops, ``(source, target, gain)`` (empty for a loop-free plant)."""
+        return list(self._structure.tears)
+
+    @property
     def is_scaled(self) -> bool:
         """Whether the columns are multiplied by the inputs' allowed changes."""
         return self._scale is not None

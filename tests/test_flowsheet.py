@@ -153,6 +153,7 @@ def test_recycle_loop_matches_closed_form() -> None:
     np.testing.assert_allclose(Pd.freqresp(w)[:, 0, 0], ge * loop, rtol=1e-12)
     # S.r = b(s)/0.4*0.4... the separator output itself (before the connection gain)
     np.testing.assert_allclose(P.freqresp(w)[:, 1, 0], gb / 0.4 * ga * loop, rtol=1e-12)
+    assert P.tears == [("S.r", "R.rec", 0.4)]  # the recycle is the one torn connection
     # steady state: 2 / (1 - 2 * 0.36)
     assert P.gain_matrix()[0, 0] == pytest.approx(2.0 / (1 - 2.0 * 0.36))
 
