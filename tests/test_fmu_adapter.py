@@ -586,3 +586,44 @@ def test_fault_fmu_error_status_and_nan_output(
         s.restore(snap)
         assert s.solve().converged
         assert s.get_values(["y"])["y"] == pytest.approx(2.0)
+
+
+# --- FMI 3.0 arrays ---
+def test_fmi3_array_elements_map_to_value_reference_and_index(
+    column_fmu2: Path, column_fmu3: Path, adapter: FMUAdapter, extract_dir: str
+) -> None:
+    with (
+        adapter.open(column_fmu2, extract_dir=extract_dir) as s2,
+        adapter.open(column_fmu3, extract_dir=extract_dir, start_values={"x[3]": 0.2}) as s3,
+    ):
+        el = s3.model.elements["x[3]"]
+        first = s3.model.elements["x[1]"]
+        assert (el.vr, el.offset, el.size) == (first.vr, 2, 20)  # one array variable, element 3
+        assert s2.model.elements["x[3]"].size == 1  # FMI 2.0: a scalar of the same name
+        assert s3.get_values(["x[3]"])["x[3]"] == 0.2  # start value of one array element
+        # same names in both builds (derivatives aside: der(x[1]) in FMI 2.0, der(x)[1] in FMI 3.0)
+        names2 = {v.name for v in s2.variables() if not v.name.startswith("der(")}
+        names3 = {v.name for v in s3.variables() if not v.name.startswith("der(")}
+        assert names3 == names2
+        assert "der(x)[3]" in s3.model.elements
+        assert [e.name for e in s3.model.states] == [e.name for e in s2.model.states]
+        assert s2.solve().converged
+        assert s3.solve().converged
+        some = ["x[3]", "M[20]", "Mvol[1]", "Lvol[11]", "xD_out"]
+        np.testing.assert_allclose(s3.get_array(some), s2.get_array(some), rtol=1e-12)
+        # mixed scalar/array reads in one call, in the order asked
+        mixed = ["Lvol[20]", "xB", "Lvol[1]", "x[20]", "x[1]"]
+        np.testing.assert_allclose(s3.get_array(mixed), s2.get_array(mixed), rtol=1e-12)
+        from crbridge_fmu.holdups import expand_pattern
+
+        assert expand_pattern("Mvol[*]", s3.model) == [f"Mvol[{i}]" for i in range(1, 21)]
+        assert expand_pattern("Mvol[*]", s2.model) == [f"Mvol[{i}]" for i in range(1, 21)]
+
+
+def test_importing_the_adapter_does_not_import_fmpy() -> None:
+    import subprocess
+    import sys
+
+    code = "import sys, crbridge_fmu, crbridge_fmu.adapter; print('fmpy' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
