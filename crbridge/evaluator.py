@@ -55,7 +55,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import pandas as pd
@@ -619,32 +619,52 @@ class Evaluator:
         D = np.asarray(j["D"], dtype=float).reshape(len(outputs), len(inputs))[rows][:, cols] * scale
         nu = len(mvs)
 
+        modal = None
+        if nx:
+            # modal form (sI - A)^-1 = V diag(1/(s - lambda)) V^-1 when A is well diagonalisable:
+            # one eigendecomposition instead of a solve per frequency; else the direct solve
+            lam, V = np.linalg.eig(A)
+            if np.linalg.cond(V) < 1e8:
+                modal = (lam, C @ V, np.linalg.solve(V, B))
+
+        def singular(what: str, wb: float) -> NoReturn:
+            unit = result.provenance.get("time_unit", "min")
+            msg = (
+                f"{what} of study {result.name!r} is singular at w = {wb:.6g} rad/{unit} (on the imaginary "
+                "axis); the disturbance cost is unbounded there"
+            )
+            raise SingularGainError(msg, matrix=what, w=wb)
+
         def cost(w: np.ndarray) -> np.ndarray:
             """Worst-direction |u_k(jw)| per MV, shape (nw, nu)."""
-            s = 1j * np.asarray(w, dtype=float)
-            G = np.broadcast_to(D.astype(complex), (s.size, *D.shape))
-            if nx:  # exact C (sI - A)^-1 B + D, (nw, ny, nu + nd)
+            w = np.asarray(w, dtype=float)
+            s = 1j * w
+            if not nx:
+                G = np.broadcast_to(D.astype(complex), (s.size, *D.shape))
+            elif modal is not None:
+                lam, CV, VB = modal
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    R = 1.0 / (s[:, None] - lam[None, :])  # (nw, nx)
+                if not np.all(np.isfinite(R)):
+                    singular("sI - A", float(w[np.argmax(~np.all(np.isfinite(R), axis=1))]))
+                G = np.einsum("ik,wk,kj->wij", CV, R, VB) + D  # exact C (sI - A)^-1 B + D
+            else:
                 try:
                     Bw = np.broadcast_to(B, (s.size, *B.shape))
-                    X = np.linalg.solve(s[:, None, None] * np.eye(nx) - A, Bw)
+                    G = C @ np.linalg.solve(s[:, None, None] * np.eye(nx) - A, Bw) + D
                 except np.linalg.LinAlgError:
-                    msg = (
-                        f"sI - A of study {result.name!r} is singular on the frequency grid (an undamped "
-                        "mode on the imaginary axis); no frequency response there"
-                    )
-                    raise SingularGainError(msg, matrix="sI - A") from None
-                G = C @ X + D
+                    singular("sI - A", float(w[0]))
             Pw, Pdw = G[:, :, :nu], G[:, :, nu:]
+            if nu == 1:
+                mag = np.abs(Pw[:, 0, 0])
+                bad = ~(mag > 0)
+                if np.any(bad):
+                    singular("P(jw)", float(w[np.argmax(bad)]))
+                return worst_direction_cost(Pdw / Pw)
             sv = np.linalg.svd(Pw, compute_uv=False)
             bad = ~(sv[:, -1] > sv[:, 0] / COND_LIMIT)
             if np.any(bad):
-                wb = float(np.asarray(w)[np.argmax(bad)])
-                unit = result.provenance.get("time_unit", "min")
-                msg = (
-                    f"P(jw) of study {result.name!r} is singular at w = {wb:.6g} rad/{unit} (a transmission "
-                    "zero on the imaginary axis); the disturbance cost is unbounded there"
-                )
-                raise SingularGainError(msg, matrix="P(jw)", w=wb)
+                singular("P(jw)", float(w[np.argmax(bad)]))
             return worst_direction_cost(np.linalg.solve(Pw, Pdw))
 
         over = np.any(cost(self.w) > 1.0, axis=-1)

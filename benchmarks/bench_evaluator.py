@@ -1,0 +1,207 @@
+"""Benchmark: 1,000 C&R evaluations of the PG CSTR through crbridge.Evaluator / crbridge.sweep.
+
+Every route evaluates the same 1,000 distinct reactor volumes V (no cache hits) of the PG CSTR study
+(MV qw, DVs F_PO +-9.356 kmol/h and T0 +-5 degC, CV T_out; docs/models.md section 1) and returns
+the full metric set (worst-direction DC per MV, w_saturation on 121 frequencies, RGA number, NI,
+condition number, conversion):
+
+* ``python``          - the bundled Python model through the Python adapter (in-process);
+* ``fmu isolated``    - the PG CSTR FMU (FMI 2.0 Model Exchange, built with crbridge_fmus.build)
+  in an isolated worker process (the Evaluator's default for FMUs: every simulator call crosses a
+  pipe);
+* ``fmu in-process``  - the same FMU loaded in the evaluating process (``isolate=False``);
+
+each serially (``executor=None``) and with ``ProcessPoolExecutor(2)`` (``spawn`` start method).
+The pools are warmed up first (each worker imports crbridge and opens the model on a few other
+designs) so the timed sweep measures steady operation; pool start-up is reported separately.
+
+Reported per route: evaluations per second, speed-up of 2 workers over serial, model evaluations
+per design (as counted by the adapter's solver), and the overhead against the raw model cost:
+``raw = model_evaluations x t_raw`` with ``t_raw`` one raw model evaluation timed directly (the
+Python model's ``f(x, u)``; for the FMU one ``fmi2SetReal`` + ``fmi2GetDerivatives`` pair through
+fmpy), ``overhead = worker-seconds / raw`` (worker-seconds = wall time x number of workers).
+Jacobian / directional-derivative calls are not in ``model_evaluations``; the overhead includes them.
+
+Run: ``python benchmarks/bench_evaluator.py [--n 1000] [--chunk-size 50] [--routes python,fmu-iso,fmu]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crbridge.evaluator import Evaluator, sweep
+
+
+def pg_study(model: str, adapter: str) -> dict[str, Any]:
+    return {
+        "name": "pg_cstr",
+        "model": model,
+        "adapter": adapter,
+        "manipulated": [{"name": "qw"}],
+        "disturbances": [
+            {"name": "F_PO", "allowed_change": 9.356},
+            {"name": "T0", "allowed_change": 5.0},
+        ],
+        "controlled": ["T_out"],
+    }
+
+
+def raw_python(repeat: int = 200_000) -> float:
+    """Seconds per raw ``PGCSTR.f(x, u)`` call at the nominal point."""
+    from crbridge_python.models.pg_cstr import PGCSTR
+
+    model = PGCSTR()
+    x = np.array([0.06, 82.4])
+    u = np.array([5.325, 18.712, 23.9])
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(repeat // 5):
+            model.f(x, u)
+        best = min(best, (time.perf_counter() - t0) / (repeat // 5))
+    return best
+
+
+def raw_fmu(path: Path, repeat: int = 200_000) -> float:
+    """Seconds per raw ``fmi2SetReal`` (qw) + ``fmi2GetDerivatives`` pair through fmpy."""
+    from ctypes import c_double
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Model
+
+    md = read_model_description(str(path))
+    folder = extract(str(path))
+    fmu = FMU2Model(
+        guid=md.guid,
+        unzipDirectory=folder,
+        modelIdentifier=md.modelExchange.modelIdentifier,
+        instanceName="raw",
+    )
+    fmu.instantiate()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.newDiscreteStates()
+    fmu.enterContinuousTimeMode()
+    nx = md.numberOfContinuousStates
+    dx = (c_double * nx)()
+    vr = [v.valueReference for v in md.modelVariables if v.name == "qw"]
+    best = np.inf
+    try:
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(repeat // 5):
+                fmu.setReal(vr, [5.325])
+                fmu.getDerivatives(dx, nx)
+            best = min(best, (time.perf_counter() - t0) / (repeat // 5))
+    finally:
+        fmu.terminate()
+        fmu.freeInstance()
+    return best
+
+
+def run_route(
+    study: dict[str, Any], isolate: bool, designs: list[dict[str, float]], workers: int, chunk: int
+) -> dict[str, Any]:
+    ev = Evaluator(study, report=["conversion"], isolate=isolate)
+    warm = [{"V": 3.0 + 0.01 * i} for i in range(4 * max(workers, 1))]
+    if workers == 0:
+        t0 = time.perf_counter()
+        sweep(ev, warm[:2], chunk_size=chunk)  # import, open the model (not timed below)
+        startup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        frame = sweep(ev, designs, chunk_size=chunk)
+        wall = time.perf_counter() - t0
+        ev.close()
+    else:
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+            sweep(ev, warm, chunk_size=1, executor=pool)  # start the workers, open the model in each
+            startup = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            frame = sweep(ev, designs, chunk_size=chunk, executor=pool)
+            wall = time.perf_counter() - t0
+    errors = int((frame["error"] != "").sum())
+    if errors:
+        raise SystemExit(f"{errors} designs failed: {frame.loc[frame.error != '', 'error'].iloc[0]}")
+    if frame["cached"].any():
+        raise SystemExit("a design came from the cache: the benchmark needs distinct designs")
+    return {
+        "wall": wall,
+        "startup": startup,
+        "frame": frame,
+        "n_model": int(frame["model_evaluations"].sum()),
+        "inside": float(frame["seconds"].sum()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=1000, help="number of designs (distinct V values)")
+    ap.add_argument("--chunk-size", type=int, default=50)
+    ap.add_argument("--routes", default="python,fmu-iso,fmu", help="comma list of python, fmu-iso, fmu")
+    args = ap.parse_args()
+    from crbridge_fmus.build import build_fmu
+
+    cache = Path(tempfile.mkdtemp(prefix="crbridge-bench-eval-"))
+    fmu_path = build_fmu("pg_cstr", 2, cache_dir=cache)
+    designs = [{"V": float(v)} for v in np.linspace(0.5, 2.5, args.n)]
+    t_py = raw_python()
+    t_fmu = raw_fmu(fmu_path)
+    print(f"PG CSTR, {args.n} distinct designs V = 0.5..2.5 m3, chunk_size {args.chunk_size}")
+    print(
+        f"raw model evaluation: Python f(x,u) {t_py * 1e6:.2f} us; FMU fmi2SetReal+fmi2GetDerivatives "
+        f"{t_fmu * 1e6:.2f} us"
+    )
+    routes = {
+        "python": (pg_study("pg_cstr", "python"), False, t_py),
+        "fmu-iso": (pg_study(str(fmu_path), "fmu"), True, t_fmu),
+        "fmu": (pg_study(str(fmu_path), "fmu"), False, t_fmu),
+    }
+    labels = {"python": "python", "fmu-iso": "fmu isolated", "fmu": "fmu in-process"}
+    header = (
+        f"{'route':<16}{'workers':>8}{'wall s':>9}{'eval/s':>9}{'speed-up':>9}{'startup s':>10}"
+        f"{'model ev/design':>16}{'raw s':>9}{'overhead':>10}"
+    )
+    print(header)
+    print("-" * len(header))
+    results: dict[tuple[str, int], dict[str, Any]] = {}
+    for name in [r.strip() for r in args.routes.split(",") if r.strip()]:
+        study, isolate, t_raw = routes[name]
+        for workers in (0, 2):
+            r = run_route(study, isolate, designs, workers, args.chunk_size)
+            results[(name, workers)] = r
+            raw = r["n_model"] * t_raw
+            worker_s = r["wall"] * max(workers, 1)
+            speed = results[(name, 0)]["wall"] / r["wall"] if workers else 1.0
+            print(
+                f"{labels[name]:<16}{max(workers, 1):>8}{r['wall']:>9.3f}{args.n / r['wall']:>9.0f}"
+                f"{speed:>9.2f}{r['startup']:>10.2f}{r['n_model'] / args.n:>16.2f}{raw:>9.4f}"
+                f"{worker_s / raw:>10.0f}"
+            )
+    # identical results whatever the executor (exact equality of the metric columns)
+    for name in {n for n, _ in results}:
+        a, b = results[(name, 0)]["frame"], results[(name, 2)]["frame"]
+        cols = [c for c in a.columns if c not in ("seconds", "cached")]
+        same = a[cols].equals(b[cols])
+        print(f"{labels[name]}: serial and 2-worker metric columns identical: {same}")
+    if ("python", 0) in results and ("fmu", 0) in results:
+        a, b = results[("python", 0)]["frame"], results[("fmu", 0)]["frame"]
+        rel = float(np.max(np.abs(a["dc_ss"] - b["dc_ss"]) / np.abs(a["dc_ss"])))
+        print(f"largest relative dc_ss difference python vs FMU: {rel:.2e}")
+    print(
+        "overhead = worker-seconds / (model_evaluations x raw evaluation); the remainder is the"
+        " study (Jacobian, metrics, frequency grid), the adapter and, when isolated, the pipe"
+    )
+
+
+if __name__ == "__main__":
+    main()
