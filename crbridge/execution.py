@@ -85,6 +85,8 @@ class RunOutcome:
         Wall time of the run.
     context
         Part name (``""`` for the main study) the run belongs to.
+    error
+        Class name of the crbridge error that failed the run (``""`` otherwise).
     """
 
     input: str
@@ -95,6 +97,7 @@ class RunOutcome:
     message: str = ""
     seconds: float = 0.0
     context: str = ""
+    error: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-compatible form (floats exact, failed outputs as ``None``)."""
@@ -107,6 +110,7 @@ class RunOutcome:
             "message": self.message,
             "seconds": float(self.seconds),
             "context": self.context,
+            "error": self.error,
         }
 
     @classmethod
@@ -122,6 +126,7 @@ class RunOutcome:
             message=str(d.get("message", "")),
             seconds=float(d.get("seconds", 0.0)),
             context=str(d.get("context", "")),
+            error=str(d.get("error", "")),
         )
 
 
@@ -198,7 +203,15 @@ def perform_run(
         y = np.asarray(session.get_array(outputs), dtype=float)
     except RUN_ERRORS as exc:
         return RunOutcome(
-            name, value, None, False, nev, f"{type(exc).__name__}: {exc}", time.perf_counter() - t0, context
+            name,
+            value,
+            None,
+            False,
+            nev,
+            f"{type(exc).__name__}: {exc}",
+            time.perf_counter() - t0,
+            context,
+            type(exc).__name__,
         )
     if not np.all(np.isfinite(y)):
         bad = [o for o, v in zip(outputs, y, strict=True) if not np.isfinite(v)]
@@ -321,7 +334,7 @@ def execute_run(task: RunTask) -> RunOutcome:
             with contextlib.suppress(Exception):
                 old.close()
     try:
-        return perform_run(
+        out = perform_run(
             session,
             task.snapshot,
             task.nominal_names,
@@ -333,9 +346,19 @@ def execute_run(task: RunTask) -> RunOutcome:
             task.context,
         )
     except SimulatorCrashedError:
-        with _CACHE_LOCK:
-            _WORKER_SESSIONS.pop(cache_key, None)
+        _forget(cache_key)
         raise
+    if out.error == "SimulatorCrashedError":
+        _forget(cache_key)  # the simulator died on this run: the next task opens a fresh session
+    return out
+
+
+def _forget(cache_key: tuple[str, int]) -> None:
+    with _CACHE_LOCK:
+        session = _WORKER_SESSIONS.pop(cache_key, None)
+    if session is not None:
+        with contextlib.suppress(Exception):
+            session.close()
 
 
 # --- drivers ------------------------------------------------------------------------------------------

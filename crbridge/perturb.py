@@ -21,13 +21,14 @@ METHODS.md section 4. For a :class:`~crbridge.study.Study` and an open
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import time
 import warnings
 from collections.abc import Generator, Mapping, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ from crbridge.errors import (
     ValidationError,
 )
 from crbridge.execution import (
+    RUN_ERRORS,
     RunOutcome,
     RunTask,
     _Column,
@@ -80,6 +82,7 @@ class _Context:
     floor: np.ndarray
     snapshot: Any
     n_evaluations: int
+    notes: list[str] = field(default_factory=list)
 
 
 def _open_model(ref: Any, adapter: str | None, options: Mapping[str, Any], run: ExecutionOptions) -> Session:
@@ -494,8 +497,14 @@ def _fd_columns(
 
         try:
             drive_local(columns, run, lookup, record)
-        finally:
+        except BaseException:
+            with contextlib.suppress(Exception):  # keep the original error
+                _restore_nominal(ctx, names, nominal, timeout)
+            raise
+        try:
             _restore_nominal(ctx, names, nominal, timeout)
+        except RUN_ERRORS as exc:  # e.g. the simulator died on the last run: the gains stand
+            ctx.notes.append(f"the session could not be returned to the nominal point: {exc}")
     else:
         if not ctx.caps.reopen:
             adapter = getattr(getattr(ctx.session, "adapter", None), "name", type(ctx.session).__name__)
@@ -766,6 +775,7 @@ def _assemble(
         "executor": type(executor).__name__ if executor is not None else "in-process",
         "snapshot": ctx.snapshot is not None,
         "holdups_note": holdup_note,
+        "notes": list(ctx.notes),
         "time_unit": ctx.session.time_unit,
     }
     return StudyResult(

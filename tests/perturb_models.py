@@ -9,6 +9,8 @@ checked against exact gains. Models (``ref``):
 * ``"kink"``      y1 = |u1 - 1| + u2, y2 = u2 + d1: the u1 column has no direction-insensitive step.
 * ``"flat"``      y1 = 1000 + 0.05 u1, y2 = u2 + d1: small changes sit under the precision floor.
 * ``"fragile"``   linear, but the solve does not converge for u1 > 1.005 nor for any u2 != 2.
+* ``"crashy"``    linear, but the simulator "dies" when u2 > 2: that call and every later one raise
+  SimulatorCrashedError (like a simulator process that exited).
 
 The environment variable ``TOY_SLEEP`` (seconds) slows every solve down (kill/resume tests);
 ``TOY_COUNT_FILE`` names a file to which every solve appends one line (to count solves across
@@ -34,7 +36,7 @@ from crbridge.adapter import (
     SolveInfo,
     Variable,
 )
-from crbridge.errors import InputBoundsError, UnknownVariableError
+from crbridge.errors import InputBoundsError, SimulatorCrashedError, UnknownVariableError
 from crbridge.holdups import VesselHoldup
 
 A_LIN = np.array([[-2.0, 1.0], [0.5, -1.5]])
@@ -60,14 +62,15 @@ class ToySession(Session):
     """A live closed-form model."""
 
     def __init__(self, adapter: Adapter, kind: str, **options: Any) -> None:
-        if kind not in ("linear", "quadratic", "kink", "flat", "fragile"):
+        if kind not in ("linear", "quadratic", "kink", "flat", "fragile", "crashy"):
             msg = f"unknown toy model {kind!r}"
             raise UnknownVariableError(msg, variable=kind)
         self.adapter = adapter
         self.kind = kind
         self.options = dict(options)
         self.w = np.array([NOMINAL[n] for n in INPUTS])
-        self.has_states = kind in ("linear", "fragile")
+        self.has_states = kind in ("linear", "fragile", "crashy")
+        self.dead = False
         self.x = np.zeros(2)
         self.y = np.zeros(2)
         self.solves = 0
@@ -117,6 +120,10 @@ class ToySession(Session):
                 fh.write(f"{self.w.tolist()}\n")
         self.solves += 1
         u1, u2, d1 = self.w
+        if self.kind == "crashy" and (self.dead or u2 > 2.0):
+            self.dead = True
+            msg = "toy simulator process exited"
+            raise SimulatorCrashedError(msg, adapter=self.adapter.name)
         if self.kind == "fragile" and (u1 > 1.005 or u2 != 2.0):
             return SolveInfo(
                 False,
@@ -126,7 +133,7 @@ class ToySession(Session):
                 method="newton",
                 message="no convergence",
             )
-        if self.kind in ("linear", "fragile"):
+        if self.kind in ("linear", "fragile", "crashy"):
             self.x = -np.linalg.solve(A_LIN, B_LIN @ self.w)
             self.y = C_LIN @ self.x + D_LIN @ self.w
         elif self.kind == "quadratic":
@@ -141,6 +148,9 @@ class ToySession(Session):
         return (self.w.copy(), self.x.copy(), self.y.copy())
 
     def restore(self, snap: Any) -> None:
+        if self.dead:
+            msg = "toy simulator process exited"
+            raise SimulatorCrashedError(msg, adapter=self.adapter.name)
         w, x, y = snap
         self.w, self.x, self.y = np.array(w), np.array(x), np.array(y)
 

@@ -185,3 +185,20 @@ def test_worker_cache_is_bounded_and_ignores_state(monkeypatch: pytest.MonkeyPat
     assert opened[0].closed
     assert not opened[2].closed
     execution.clear_worker_cache()
+
+
+def test_crashed_simulator_fails_runs_not_the_study() -> None:
+    # in-process: the simulator dies on u2's + step; u2 and every later column fail, u1 stands
+    local = run_study(pm.study("crashy"))
+    status = local.diagnostics["status"].to_dict()
+    assert status == {"u1": "ok", "u2": "failed", "d1": "failed"}
+    assert "SimulatorCrashedError" in local.columns[1].message
+    assert "could not be returned to the nominal point" in local.provenance["notes"][0]
+    np.testing.assert_allclose(local.P["u1"].to_numpy(), pm.linear_gain()[:, 0], rtol=1e-9)
+    # in workers: the dead session is forgotten, the next task opens a fresh one
+    execution.clear_worker_cache()
+    with ThreadPoolExecutor(1) as pool:
+        par = run_study(pm.study("crashy"), executor=pool)
+    assert par.diagnostics["status"].to_dict() == {"u1": "ok", "u2": "failed", "d1": "ok"}
+    np.testing.assert_allclose(par.Pd["d1"].to_numpy(), pm.linear_gain()[:, 2], rtol=1e-9)
+    execution.clear_worker_cache()
