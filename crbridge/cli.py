@@ -334,15 +334,25 @@ def _finish_run(args: argparse.Namespace, outcome: Any, extra: dict[str, Any] | 
     return EXIT_FAILED_RUNS if failed else EXIT_OK
 
 
+def _run_with_hint(study: Any, **kwargs: Any) -> Any:
+    """run_study_file, with the --fresh hint added to a study-directory mismatch."""
+    from crbridge.report.runner import run_study_file
+
+    try:
+        return run_study_file(study, **kwargs)
+    except StudyStateError as exc:
+        msg = f"{exc} (run with --fresh to discard the old study directory, or choose another --out)"
+        raise StudyStateError(msg, **exc.context) from None
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     """``crbridge run STUDY``: perturbation study (resumable), dynamics, analysis, report."""
-    from crbridge.report.runner import run_study_file
     from crbridge.studyfile import load_study
 
     study = load_study(args.study)
     executor, closer = _executor(args)
     try:
-        outcome = run_study_file(
+        outcome = _run_with_hint(
             study,
             out=args.out,
             executor=executor,

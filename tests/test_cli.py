@@ -359,6 +359,25 @@ def test_failed_runs_give_exit_1_and_a_report_without_them(tmp_path, monkeypatch
     assert (tmp_path / "o" / "report.html").is_file()
 
 
+def test_changed_study_in_an_old_directory_is_refused_then_fresh(tmp_path, monkeypatch, capsys):
+    monkeypatch.syspath_prepend(str(TESTS))
+    monkeypatch.setenv("CRB_SLOW_SECONDS", "0")
+    study = tmp_path / "slow.toml"
+    study.write_text(SLOW_STUDY)
+    out = str(tmp_path / "o")
+    assert cli.main(["run", str(study), "--out", out, "--no-progress"]) == 0
+    study.write_text(SLOW_STUDY.replace("allowed_change = 2.0", "allowed_change = 3.0"))
+    assert cli.main(["run", str(study), "--out", out, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "holds a different study" in err
+    assert "--fresh" in err
+    assert cli.main(["run", str(study), "--out", out, "--no-progress", "--fresh", "--json"]) == 0
+    gains = np.array(json.loads(capsys.readouterr().out)["gains"]["data"])
+    from cli_models import G
+
+    np.testing.assert_allclose(gains, G[:, :2] * [1.0, 3.0], rtol=1e-6)
+
+
 @pytest.mark.slow
 def test_run_on_a_dask_cluster(tmp_path, monkeypatch, capsys):
     distributed = pytest.importorskip("distributed")
