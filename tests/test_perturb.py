@@ -433,3 +433,17 @@ def test_pg_cstr_fmu_matches_python_model(pg_cstr_fmu2: Path, cases: dict[str, A
         cases["pg_cstr"]["expected"]["P_gain"], abs=0.0015
     )
     assert fmu.provenance["model_sha256"] is not None
+
+
+def test_pg_cstr_states_as_outputs(cases: dict[str, Any]) -> None:
+    """A study whose outputs are the states C, T gives the steady-state map -A^-1 B of cases.json."""
+    exp = cases["pg_cstr"]["expected"]
+    st = _pg_study("fd", controlled=["C", "T"])
+    r = run_study(st)
+    A = np.array(exp["A_per_min"])
+    B = np.hstack([np.array(exp["Bu_per_min"]), np.array(exp["Bd_per_min"])])
+    expected = -np.linalg.solve(A, B)  # from the published (rounded) Jacobians
+    np.testing.assert_allclose(r.gains().to_numpy(), expected, rtol=0.03, atol=1e-4)
+    assert r.nominal_outputs["C"] == pytest.approx(
+        cases["pg_cstr"]["expected"]["steady_state"]["C_PO"], abs=0.005
+    )
