@@ -59,7 +59,7 @@ def test_thread_pool_with_step_control() -> None:
 
 @pytest.mark.slow
 def test_dask_local_cluster_gives_identical_results(monkeypatch: pytest.MonkeyPatch) -> None:
-    distributed = pytest.importorskip("distributed")
+    import distributed  # the "dask" extra is part of the dev install
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([TESTS, os.environ.get("PYTHONPATH", "")]))
     serial_pg = run_study(_pg())
     serial_toy = run_study(pm.study("quadratic", steps={"initial": 0.1, "asymmetry_tol": 1e-3}))
