@@ -627,3 +627,37 @@ def test_importing_the_adapter_does_not_import_fmpy() -> None:
     code = "import sys, crbridge_fmu, crbridge_fmu.adapter; print('fmpy' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+# --- FMUs that cannot get/set their state ---
+@pytest.fixture(scope="module")
+def pg_stateless(pg_cstr_fmu2: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The PG CSTR FMU with canGetAndSetFMUstate / canSerializeFMUstate declared false."""
+    with zipfile.ZipFile(pg_cstr_fmu2) as zf:
+        xml = zf.read("modelDescription.xml")
+    xml = xml.replace(b'canGetAndSetFMUstate="true"', b'canGetAndSetFMUstate="false"')
+    xml = xml.replace(b'canSerializeFMUstate="true"', b'canSerializeFMUstate="false"')
+    assert b'canGetAndSetFMUstate="true"' not in xml
+    dst = tmp_path_factory.mktemp("stateless") / "pg_stateless.fmu"
+    return _rezip(pg_cstr_fmu2, dst, replace={"modelDescription.xml": xml})
+
+
+@pytest.mark.parametrize("iface", ["me", "cs"])
+def test_restore_without_fmu_state_support(
+    iface: str, pg_stateless: Path, adapter: FMUAdapter, extract_dir: str
+) -> None:
+    with adapter.open(pg_stateless, interface=iface, extract_dir=extract_dir) as s:
+        assert s.solve().converged
+        y0 = s.get_array(PG_OUTPUTS)
+        snap = s.snapshot()
+        assert snap.state is None
+        s.set_values({"qw": 6.5})
+        assert s.solve().converged
+        s.restore(snap)  # ME: inputs + state vector; CS: reset, re-initialise, line-out again
+        assert s.get_values(["qw"])["qw"] == 5.325
+        np.testing.assert_allclose(s.get_array(PG_OUTPUTS), y0, rtol=1e-12 if iface == "me" else 1e-7)
+        spec = s.reopen_spec()
+        with pytest.raises(CapabilityError, match="cannot de-serialise"):
+            s.restore(b"raw state bytes")
+    got = _worker_gain(spec, 6.1)  # in this process: the same recipe a worker gets
+    np.testing.assert_allclose(got[:3], y0, rtol=1e-12 if iface == "me" else 1e-7)

@@ -685,7 +685,19 @@ class FMUSession(Session):
             else:
                 self.raw.free_state(st)
         x = self._x.copy() if self.interface == "me" else None
-        return FMUSnapshot(token, data, x, self._time, dict(self._values), dict(self._fixed))
+        return FMUSnapshot(token, data, x, self._time, self._live_values(), dict(self._fixed))
+
+    def _live_values(self) -> dict[str, float]:
+        """Current values of every input and tunable parameter (what a snapshot must bring back)."""
+        names = [
+            e.name
+            for e in self.model.elements.values()
+            if e.kind is Causality.INPUT or (e.kind is Causality.PARAMETER and e.tunable)
+        ]
+        values = dict(self._values)
+        if names:
+            values.update(zip(names, (float(v) for v in self.get_array(names)), strict=True))
+        return values
 
     def restore(self, snap: Any) -> None:
         """Restore a :class:`FMUSnapshot` (or serialised FMU state bytes from a :class:`ReopenSpec`).
