@@ -236,7 +236,7 @@ def test_demo_runs_the_fmu_study(demo_run, cases):
     ):
         assert (out / name).is_file(), name
     assert (out / "study" / "result.json").is_file()
-    assert data["verdicts"][0] == "single loop T_out-qw"
+    assert data["verdicts"][0] == "single loop T_out-qw: no pairing to choose"
     assert any(v.startswith("qw ") for v in data["verdicts"])
 
 

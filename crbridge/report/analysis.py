@@ -646,7 +646,7 @@ def _verdicts(
     if len(ctrl) > 1:
         out.append(pairing_sentence(pairing, lambdas, ctrl, mvs))
     else:
-        out.append(f"single loop {ctrl[0]}-{mvs[0]}")
+        out.append(f"single loop {ctrl[0]}-{mvs[0]}: no pairing to choose")
     bad = [f"{y}-{u}" for y, u in pairing.items() if lambdas[y] < 0]
     if bad:
         out.append(f"warning: negative steady-state relative gain for {', '.join(bad)}")
@@ -662,7 +662,8 @@ def _verdicts(
                 else " (> 0: stable with integral action)"
             )
         )
-    out.append(f"condition number of the scaled gains {fmt_num(cn, 3)}")
+    if len(ctrl) > 1:
+        out.append(f"condition number of the scaled gains {fmt_num(cn, 3)}")
     if drga_vals is not None and len(ctrl) > 1:
         out.extend(_drga_verdicts(drga_vals, w, ctrl, mvs, pairing, time_unit))
     for s in saturation:

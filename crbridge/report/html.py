@@ -68,6 +68,17 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
     """
     a = analysis
     esc = html.escape
+    figs = dict(figures_b64 or {})
+
+    def figure(name: str) -> str:
+        if name not in figs:
+            return ""
+        caption, b64 = figs.pop(name)
+        return (
+            f"<figure><img alt='{esc(caption)}' src='data:image/png;base64,{b64}'>"
+            f"<figcaption>{esc(caption)}</figcaption></figure>"
+        )
+
     parts: list[str] = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
         f"<title>crbridge report: {esc(a.name)}</title><style>{_CSS}</style></head><body>",
@@ -90,6 +101,7 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
         _table(a.rga, caption=f"Steady-state RGA (condition number of scaled P(0): {a.condition_number:.4g})")
     )
     parts.append(_table(a.pairings, caption="Candidate pairings, best first"))
+    parts.append(figure("drga"))
     parts.append("<h2>IMC-PI tuning</h2>")
     parts.append(_table(a.tuning, caption=a.tuning_caption))
     if a.dc_steady is not None:
@@ -102,6 +114,7 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
             )
         )
         parts.append(_table(a.saturation_table, caption="Where each MV saturates on the DC map"))
+    parts.append(figure("dc_map"))
     if a.uncontrolled is not None:
         parts.append("<h2>Uncontrolled outputs</h2>")
         parts.append(
@@ -114,11 +127,8 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
     if a.dynamics is not None:
         parts.append("<h2>Dynamics: heuristic vs identified</h2>")
         parts.append(_table(a.dynamics))
-    for _name, (caption, b64) in (figures_b64 or {}).items():
-        parts.append(
-            f"<figure><img alt='{esc(caption)}' src='data:image/png;base64,{b64}'>"
-            f"<figcaption>{esc(caption)}</figcaption></figure>"
-        )
+        parts.append(figure("dynamics"))
+    parts += [figure(name) for name in list(figs)]  # any other figure
     if a.diagnostics is not None:
         parts.append("<h2>Perturbation diagnostics</h2>")
         parts.append(_table(a.diagnostics))
