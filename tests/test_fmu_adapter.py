@@ -661,3 +661,29 @@ def test_restore_without_fmu_state_support(
             s.restore(b"raw state bytes")
     got = _worker_gain(spec, 6.1)  # in this process: the same recipe a worker gets
     np.testing.assert_allclose(got[:3], y0, rtol=1e-12 if iface == "me" else 1e-7)
+
+
+def test_tunable_parameter_goes_through_event_mode(
+    pg_cstr_fmu2: Path, tmp_path: Path, adapter: FMUAdapter
+) -> None:
+    # declare V tunable in the XML: the session sets it in event mode (no re-initialisation); our
+    # FMU's C code still treats V as fixed and answers fmi2Error, which must surface as an FMUError
+    # naming the call, and leave the session usable
+    with zipfile.ZipFile(pg_cstr_fmu2) as zf:
+        xml = zf.read("modelDescription.xml")
+    xml = xml.replace(
+        b'causality="parameter" variability="fixed"', b'causality="parameter" variability="tunable"'
+    )
+    f = _rezip(pg_cstr_fmu2, tmp_path / "tunable.fmu", replace={"modelDescription.xml": xml})
+    with adapter.open(f, extract_dir=str(tmp_path / "x")) as s:
+        assert s.variable("V").tunable
+        assert s.solve().converged
+        y0 = s.get_array(PG_OUTPUTS)
+        calls = s.fmi_calls
+        with pytest.raises(FMUError, match=r"fmi2SetReal returned status Error.*fixed") as exc:
+            s.set_values({"V": 1.3})
+        assert exc.value.call == "fmi2SetReal"
+        assert s.fmi_calls > calls  # it went to the FMU (enterEventMode, setReal, ...), no reset
+        s.set_values({"qw": 5.325})
+        assert s.solve().converged
+        np.testing.assert_allclose(s.get_array(PG_OUTPUTS), y0, rtol=1e-12)

@@ -212,7 +212,13 @@ class RawFMU:
     def event_update(self, action: Any) -> None:
         """ME: enter event mode, run ``action()`` (e.g. set tunable parameters), settle, back to CT mode."""
         self.fmu.enterEventMode()
-        action()
+        try:
+            action()
+        except BaseException:
+            with contextlib.suppress(FMUError):  # leave event mode even when the action failed
+                self._settle_discrete()
+                self.fmu.enterContinuousTimeMode()
+            raise
         self._settle_discrete()
         self.fmu.enterContinuousTimeMode()
 
