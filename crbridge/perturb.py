@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import functools
 import hashlib
 import time
 import warnings
@@ -591,19 +592,30 @@ def _evaluate(
 
 
 def _file_hash(ref: Any) -> str | None:
+    """SHA-256 of the model file ``ref`` (``None`` when it is not a file)."""
     if ref is None:
         return None
     try:
         path = Path(str(ref))
-        if not path.is_file():
-            return None
-        h = hashlib.sha256()
-        with path.open("rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
-        return h.hexdigest()
+        st = path.stat()
     except (OSError, ValueError):
         return None
+    if not path.is_file():
+        return None
+    # keyed by modification time and size: an edited file is hashed again
+    return _hash_file(str(path.resolve()), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=64)
+def _hash_file(path: str, mtime_ns: int, size: int) -> str | None:
+    h = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                h.update(chunk)
+    except OSError:
+        return None
+    return h.hexdigest()
 
 
 def _compute(
