@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from crbridge.errors import AnalysisError
 from crbridge.flowsheet import Flowsheet
 from crbridge.lti import TransferMatrix
 from crbridge.report import analyse, write_report
@@ -275,3 +276,33 @@ def test_linearised_dynamics_reproduce_the_pg_cstr_transfer_function(tmp_path, c
     ref = np.polyval(exp["P_num"], s) / np.polyval(exp["P_den"], s)  # scaled by Sx = 82.4 (output)
     got = P.freqresp(w)[:, 0, 0] / cases["pg_cstr"]["scaling"]["Sx"][1]
     np.testing.assert_allclose(got, ref, rtol=0.01)
+
+
+def test_one_and_three_disturbances(cases, tmp_path):
+    """One DV: DC against frequency (curves); three DVs: the directions given as vectors."""
+    from crbridge.report import make_figures
+
+    P, Pd = plant(cases["lv_column"])
+    one = Pd.select(inputs=["F"])
+    a = analyse(P, one, AnalysisOptions(n_w=40), name="lv, F only")
+    assert [s.disturbance for s in a.saturation] == ["F", "F"]
+    assert str(a.saturation[0]).startswith("L stays within its allowed change for F over")
+    fig = make_figures(a)["dc_map"][1]
+    assert [ln.get_gid() for ln in fig.axes[0].get_lines()] == ["dc:L", "dc:V", "dc1"]
+    np.testing.assert_allclose(fig.axes[0].get_lines()[0].get_ydata(), a.dc_map["L"][0])
+
+    three = TransferMatrix.from_gains(
+        np.column_stack([Pd.gain_matrix(), Pd.gain_matrix()[:, :1]]),
+        inputs=["F", "xF", "F2"],
+        outputs=["xD", "xB"],
+    )
+    dirs = [[1, 0, 0], [0, 1, 0], [1, 1, 1]]
+    b = analyse(P, three, AnalysisOptions(directions=dirs, n_w=20), name="three", dynamic=False)
+    assert list(b.dc_steady.index) == ["[1, 0, 0]", "[0, 1, 0]", "[1, 1, 1]"]
+    # u = -P^-1 Pd d, checked independently
+    K = P.gain_matrix()
+    u = -np.linalg.solve(K, three.gain_matrix() @ np.array(dirs, float).T)
+    np.testing.assert_allclose(b.dc_steady.iloc[:, 0], np.abs(u[0]), rtol=1e-9)
+    np.testing.assert_allclose(b.dc_steady.iloc[:, -1], np.linalg.norm(u, axis=0), rtol=1e-9)
+    with pytest.raises(AnalysisError, match="3 numbers"):
+        analyse(P, three, AnalysisOptions(directions=[[1, 0]]), dynamic=False)
