@@ -535,7 +535,6 @@ def _doc_blocks() -> list[str]:
     return re.findall(r"```python\n(.*?)```", DOC.read_text(encoding="utf-8"), flags=re.S)
 
 
-@pytest.mark.slow
 def test_docs_page_examples_run(fmu_cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CRBRIDGE_FMU_CACHE", str(fmu_cache))  # the session's build cache
     monkeypatch.setenv("CRBRIDGE_FMU_EXTRACT_DIR", str(tmp_path / "extract"))

@@ -155,7 +155,6 @@ def test_study_holdups_come_from_the_fmu(column_fmu3: Path, python_results: dict
     )
 
 
-@pytest.mark.slow
 def test_study_on_a_process_pool_equals_in_process(column_fmu2: Path) -> None:
     study = {**COLUMN, "model": str(column_fmu2), "adapter": "fmu", "gains": {"method": "fd"}}
     local = crbridge.run_study(study)
