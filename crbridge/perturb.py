@@ -68,6 +68,7 @@ class _Input:
     allowed_change: float
     lower: float
     upper: float
+    parameter: bool = False  # a tunable parameter rather than a model input
 
 
 @dataclass
@@ -179,7 +180,9 @@ def _prepare(
                 f"[{lower}, {upper}]"
             )
             raise ValidationError(msg, key=spec.name, value=nominal, expected=f"[{lower}, {upper}]")
-        ins.append(_Input(spec.name, kind, nominal, allowed, lower, upper))
+        ins.append(
+            _Input(spec.name, kind, nominal, allowed, lower, upper, var.causality is Causality.PARAMETER)
+        )
     names = [i.name for i in ins]
     session.set_array(names, np.array([i.nominal for i in ins]))
     info = session.solve(timeout)
@@ -562,7 +565,11 @@ def _evaluate(
     opts = study.gains
     method = opts.method
     jac_record = None
-    exact = method == "exact" or (method == "auto" and ctx.caps.jacobian)
+    params = [i.name for i in ctx.inputs if i.parameter]
+    # a Jacobian covers model inputs; with a perturbed parameter "auto" takes finite differences
+    exact = method == "exact" or (method == "auto" and ctx.caps.jacobian and not params)
+    if method == "auto" and ctx.caps.jacobian and params:
+        ctx.notes.append(f"finite differences, not the Jacobian: parameter(s) {params} are perturbed")
     if method == "exact" and not ctx.caps.jacobian:
         adapter = getattr(getattr(ctx.session, "adapter", None), "name", type(ctx.session).__name__)
         msg = f"gains.method = 'exact' but adapter {adapter!r} does not declare the 'jacobian' capability"

@@ -447,3 +447,21 @@ def test_pg_cstr_states_as_outputs(cases: dict[str, Any]) -> None:
     assert r.nominal_outputs["C"] == pytest.approx(
         cases["pg_cstr"]["expected"]["steady_state"]["C_PO"], abs=0.005
     )
+
+
+def test_tunable_parameter_as_input() -> None:
+    """A design parameter (V, tunable in the Python model) can be a part input; auto falls back to FD."""
+    base = {"model": "pg_cstr", "adapter": "python", "manipulated": ["V", "qw"], "controlled": ["T_out"]}
+    auto = run_study(base)
+    assert (auto.diagnostics["method"] == "fd").all()
+    assert "parameter(s) ['V']" in auto.provenance["notes"][0]
+    # independent check of dT/dV: re-solve at V*(1 +- 1e-4) by hand
+    with open_model("pg_cstr", adapter="python") as s:
+        ys = []
+        for v in (1.135 * (1 + 1e-4), 1.135 * (1 - 1e-4)):
+            s.set_values({"V": v})
+            assert s.solve().converged
+            ys.append(s.get_values(["T_out"])["T_out"])
+    slope = (ys[0] - ys[1]) / (2 * 1.135e-4)
+    assert auto.P.loc["T_out", "V"] == pytest.approx(slope, rel=1e-3)
+    assert auto.allowed_change["V"] == pytest.approx(1.135)  # mid-range rule
