@@ -21,6 +21,10 @@ per design (as counted by the adapter's solver), and the overhead against the ra
 Python model's ``f(x, u)``; for the FMU one ``fmi2SetReal`` + ``fmi2GetDerivatives`` pair through
 fmpy), ``overhead = worker-seconds / raw`` (worker-seconds = wall time x number of workers).
 Jacobian / directional-derivative calls are not in ``model_evaluations``; the overhead includes them.
+``ms/eval`` and ``cpu ms/eval`` are the wall and CPU time inside each evaluation (in the process that
+evaluates: the parent when serial, a pool worker otherwise; an isolated FMU's own worker process is
+not in the CPU figure), and ``cpu ovh`` = CPU seconds inside the evaluations / raw. The CPU figures
+do not depend on how loaded the machine is; the wall-clock ones do (the load average is printed).
 
 Run: ``python benchmarks/bench_evaluator.py [--n 1000] [--chunk-size 50] [--routes python,fmu-iso,fmu]``.
 """
@@ -29,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -140,6 +145,7 @@ def run_route(
         "frame": frame,
         "n_model": int(frame["model_evaluations"].sum()),
         "inside": float(frame["seconds"].sum()),
+        "cpu": float(frame["cpu_seconds"].sum()),
     }
 
 
@@ -157,6 +163,7 @@ def main() -> None:
     t_py = raw_python()
     t_fmu = raw_fmu(fmu_path)
     print(f"PG CSTR, {args.n} distinct designs V = 0.5..2.5 m3, chunk_size {args.chunk_size}")
+    print(f"CPUs {os.cpu_count()}, load average (1 min) {os.getloadavg()[0]:.2f}")
     print(
         f"raw model evaluation: Python f(x,u) {t_py * 1e6:.2f} us; FMU fmi2SetReal+fmi2GetDerivatives "
         f"{t_fmu * 1e6:.2f} us"
@@ -169,7 +176,8 @@ def main() -> None:
     labels = {"python": "python", "fmu-iso": "fmu isolated", "fmu": "fmu in-process"}
     header = (
         f"{'route':<16}{'workers':>8}{'wall s':>9}{'eval/s':>9}{'speed-up':>9}{'startup s':>10}"
-        f"{'model ev/design':>16}{'raw s':>9}{'overhead':>10}"
+        f"{'ms/eval':>9}{'cpu ms/eval':>12}{'model ev/design':>16}{'raw s':>9}{'overhead':>10}"
+        f"{'cpu ovh':>9}"
     )
     print(header)
     print("-" * len(header))
@@ -184,13 +192,14 @@ def main() -> None:
             speed = results[(name, 0)]["wall"] / r["wall"] if workers else 1.0
             print(
                 f"{labels[name]:<16}{max(workers, 1):>8}{r['wall']:>9.3f}{args.n / r['wall']:>9.0f}"
-                f"{speed:>9.2f}{r['startup']:>10.2f}{r['n_model'] / args.n:>16.2f}{raw:>9.4f}"
-                f"{worker_s / raw:>10.0f}"
+                f"{speed:>9.2f}{r['startup']:>10.2f}{1e3 * r['inside'] / args.n:>9.3f}"
+                f"{1e3 * r['cpu'] / args.n:>12.3f}{r['n_model'] / args.n:>16.2f}{raw:>9.4f}"
+                f"{worker_s / raw:>10.0f}{r['cpu'] / raw:>9.0f}"
             )
     # identical results whatever the executor (exact equality of the metric columns)
     for name in {n for n, _ in results}:
         a, b = results[(name, 0)]["frame"], results[(name, 2)]["frame"]
-        cols = [c for c in a.columns if c not in ("seconds", "cached")]
+        cols = [c for c in a.columns if c not in ("seconds", "cpu_seconds", "cached")]
         same = a[cols].equals(b[cols])
         print(f"{labels[name]}: serial and 2-worker metric columns identical: {same}")
     if ("python", 0) in results and ("fmu", 0) in results:

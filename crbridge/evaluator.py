@@ -34,7 +34,8 @@ Metrics (all from the scaled gains; inputs scaled by their allowed changes, METH
     Steady-state values of the model variables named in ``report`` (e.g. ``conversion``), model
     units, at the nominal point of the design.
 
-Bookkeeping columns: ``seconds`` (wall time of the evaluation), ``model_evaluations`` (model
+Bookkeeping columns: ``seconds`` (wall time of the evaluation), ``cpu_seconds`` (CPU time of the
+evaluating process; an isolated simulator's own process is not included), ``model_evaluations`` (model
 right-hand-side / FMU derivative evaluations counted by the adapter's solver; Jacobian calls are
 not included), ``restarted`` (the warm start converged to a state outside the model's declared
 bounds, e.g. a negative concentration, so the design was solved again from the freshly opened
@@ -526,7 +527,7 @@ class Evaluator:
         start converged to a state outside the model's declared bounds (a non-physical root)."""
         from crbridge.perturb import run_study
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         session = self.session
         self._apply(session, design)
         result = run_study(self.study, session=session)
@@ -550,7 +551,12 @@ class Evaluator:
             raise ConvergenceError(msg, design=design, states=bad)
         metrics = self._metrics(result, session)
         self._warm = True
-        metrics.update(seconds=time.perf_counter() - t0, model_evaluations=n_eval, restarted=restarted)
+        metrics.update(
+            seconds=time.perf_counter() - t0,
+            cpu_seconds=time.process_time() - c0,
+            model_evaluations=n_eval,
+            restarted=restarted,
+        )
         return metrics
 
     def _metrics(self, result: Any, session: Session) -> dict[str, Any]:

@@ -112,7 +112,7 @@ def _with_params(study: dict[str, Any], **params: float) -> dict[str, Any]:
 
 
 def _metric_columns(frame: pd.DataFrame) -> list[str]:
-    skip = {"seconds", "cached"}
+    skip = {"seconds", "cpu_seconds", "cached"}
     return [c for c in frame.columns if c not in skip]
 
 
