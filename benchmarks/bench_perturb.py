@@ -149,8 +149,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     dev_ex = float(np.max(np.abs(g_fd - g_ex) / np.abs(g_ex)))
     print(f"max relative gain difference: engine vs naive {dev_fd:.2e}, engine fd vs exact {dev_ex:.2e}")
     print(
-        f"engine: {share * 1e3:.3f} ms/study inside the perturbed runs (restore + set + solve + read); the rest "
-        "is the nominal solve, step control and result assembly"
+        f"engine: {share * 1e3:.3f} ms/study inside the perturbed runs (restore + set + solve + read); "
+        "the rest is the nominal solve, step control and result assembly"
     )
     print(f"target < 5 ms/study (engine, fd): {'met' if t_fd < 5e-3 else 'NOT met'}")
     return {
