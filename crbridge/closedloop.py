@@ -325,8 +325,12 @@ def _realise(num: np.ndarray, den: np.ndarray, where: str) -> tuple[np.ndarray, 
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[-1] / den[0]]])
     from scipy.signal import tf2ss
 
-    A, B, C, D = tf2ss(num, den)
-    return np.asarray(A, float), np.asarray(B, float), np.asarray(C, float), np.asarray(D, float)
+    # scipy calls a numerator "badly conditioned" when its coefficients are small in absolute terms
+    # (a gain of 1e-9 per unit); realise num/|num|max and scale C, D back: exact, and no warning.
+    size = float(np.max(np.abs(num))) or 1.0
+    A, B, C, D = tf2ss(num / size, den)
+    A, B = np.asarray(A, float), np.asarray(B, float)
+    return A, B, size * np.asarray(C, float), size * np.asarray(D, float)
 
 
 def _elements_of(model: Any, what: str) -> tuple[list[list[Any]], list[str], list[str]]:
