@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 import re
 import tomllib
+import types
+import typing
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -51,8 +53,46 @@ __all__ = [
 ]
 
 
+def _leaf_types(annotation: Any) -> set[Any]:
+    """The scalar/container types a field annotation admits (``Annotated``, unions, literals unpacked)."""
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin is Annotated:
+        return _leaf_types(args[0])
+    if origin in (typing.Union, types.UnionType):
+        return set().union(*(_leaf_types(a) for a in args))
+    if origin is Literal:
+        return {type(a) for a in args}
+    return {annotation if origin is None else origin}
+
+
+def reject_lax_scalars(model: type[BaseModel], value: Any, field_name: str | None) -> Any:
+    """Refuse the lax coercions pydantic would apply to a typed-in value: a boolean where a number
+    is expected (``allowed_change = true`` is not 1.0) and anything but ``true``/``false`` where a
+    boolean is expected (``isolate = "yes"``, ``isolate = 1``)."""
+    field = model.model_fields.get(field_name or "")
+    if field is None:
+        return value
+    leaves = _leaf_types(field.annotation)
+    if Any in leaves:
+        return value
+    if isinstance(value, bool):
+        if bool not in leaves and leaves & {float, int}:
+            msg = f"expected a number, got the boolean {str(value).lower()}"
+            raise ValueError(msg)
+    elif value is not None and bool in leaves and leaves <= {bool, type(None)}:
+        msg = f"expected true or false, got {value!r}"
+        raise ValueError(msg)
+    return value
+
+
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_lax_scalars(cls, v: Any, info: pydantic.ValidationInfo) -> Any:
+        return reject_lax_scalars(cls, v, info.field_name)
 
 
 def _finite(value: float | None, what: str) -> float | None:

@@ -37,7 +37,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from crbridge.errors import StudyFileError, close_matches
-from crbridge.study import Study
+from crbridge.study import Study, reject_lax_scalars
 
 __all__ = [
     "FIGURES",
@@ -61,6 +61,11 @@ FIGURES: tuple[str, ...] = ("dc_map", "drga", "dynamics")
 
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_lax_scalars(cls, v: Any, info: pydantic.ValidationInfo) -> Any:
+        return reject_lax_scalars(cls, v, info.field_name)
 
 
 def _finite(v: float | None) -> float | None:
@@ -214,7 +219,7 @@ class HeuristicOptions(_Strict):
         Also step the model dynamically (adapters with dynamic stepping) and fit first order plus
         dead time per pair, for the heuristic vs identified table.
     identify_horizon
-        Simulated time of each identification step, time unit (default: 8 heuristic tau).
+        Simulated time of each identification step, time unit (default: 6 heuristic tau + 2 theta).
     overrides
         Per-pair overrides (:class:`DynamicsOverride`).
     output_holdups
@@ -341,7 +346,15 @@ class StudyFile(Study):
                 msg = f"plant.Pd: missing, but {nd} disturbance(s) are listed"
                 raise ValueError(msg)
         if self.flowsheet is not None:
-            self._check_flowsheet()
+            self._check_topology(
+                {n: (p.inputs, p.outputs) for n, p in self.flowsheet.items()},
+                {n: f"flowsheet.{n}" for n in self.flowsheet},
+            )
+        elif self.parts and self.connections:  # simulator parts recombined by the connections
+            self._check_topology(
+                {p.name: ([i.name for i in p.inputs], [o.name for o in p.outputs]) for p in self.parts},
+                {p.name: f"parts[{k}]" for k, p in enumerate(self.parts)},
+            )
         if isinstance(self.analysis.pairing, dict):
             cvs = [c.name for c in self.controlled]
             mvs = [m.name for m in self.manipulated]
@@ -360,24 +373,55 @@ class StudyFile(Study):
                 raise ValueError(msg)
         return self
 
-    def _check_flowsheet(self) -> None:
-        assert self.flowsheet is not None
+    def _check_topology(
+        self, parts: Mapping[str, tuple[list[str], list[str]]], keys: Mapping[str, str]
+    ) -> None:
+        """Check the part graph (METHODS.md section 6): every connection joins a part output to a part
+        input, every part input is connected or is an MV/DV, every MV/DV feeds a part input and every
+        controlled output is a part output. Bare names and ``"part.variable"`` are both accepted."""
         for i, c in enumerate(self.connections):
-            for end, ref, side in (("from", c.from_, "outputs"), ("to", c.to, "inputs")):
+            for end, ref, side in (("from", c.from_, 1), ("to", c.to, 0)):
                 part, _, var = ref.partition(".")
-                if part not in self.flowsheet:
-                    hint = close_matches(part, self.flowsheet)
+                if part not in parts:
+                    hint = close_matches(part, parts)
                     msg = (
                         f"connections[{i}].{end}: no part {part!r} in {ref!r}; "
-                        f"parts are {sorted(self.flowsheet)}"
-                        + (f" (did you mean {hint[0]!r}?)" if hint else "")
+                        f"parts are {sorted(parts)}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
                     )
                     raise ValueError(msg)
-                names = getattr(self.flowsheet[part], side)
+                names = parts[part][side]
                 if var not in names:
+                    what = "outputs" if side else "inputs"
                     msg = (
-                        f"connections[{i}].{end}: {var!r} in {ref!r} is not one of part "
-                        f"{part!r}'s {side} {names}"
+                        f"connections[{i}].{end}: {var!r} in {ref!r} is not one of part {part!r}'s "
+                        f"{what} {names}"
+                    )
+                    raise ValueError(msg)
+        for section, items, side, what in (
+            ("manipulated", self.manipulated, 0, "input"),
+            ("disturbances", self.disturbances, 0, "input"),
+            ("controlled", self.controlled, 1, "output"),
+        ):
+            known = sorted({v for io in parts.values() for v in io[side]})
+            full = {f"{n}.{v}" for n, io in parts.items() for v in io[side]}
+            for i, item in enumerate(items):
+                if item.name not in known and item.name not in full:
+                    hint = close_matches(item.name, known)
+                    msg = (
+                        f"{section}[{i}].name: {item.name!r} is not an {what} of any part; expected one of "
+                        f"{known}" + (f" (did you mean {hint[0]!r}?)" if hint else "")
+                    )
+                    raise ValueError(msg)
+        connected = {c.to for c in self.connections}
+        external = {v.name for v in self.inputs}
+        for name, (ins, _outs) in parts.items():
+            for var in ins:
+                ref = f"{name}.{var}"
+                if ref not in connected and var not in external and ref not in external:
+                    msg = (
+                        f"{keys[name]}.inputs: input {var!r} of part {name!r} is left unconnected; "
+                        f"expected a [[connections]] entry with to = {ref!r}, or {var!r} listed as a "
+                        "manipulated variable or disturbance"
                     )
                     raise ValueError(msg)
 
@@ -565,25 +609,37 @@ def parse_study(
                 )
             elif typ in _TYPE_HINTS:
                 msg = f"expected {_TYPE_HINTS[typ]}" + ("" if typ == "missing" else f" ({msg})")
+            value = err.get("input")
             if not loc:  # a model-level check: its message starts with the key path
                 m = re.match(r"^([A-Za-z_][\w.\[\]]*): ", msg)
                 if m:
                     key = m.group(1)
                     loc = _parse_loc(key)
                     msg = msg[m.end() :]
+                    value = _value_at(data, loc)
             line = locate_key(text, loc) if text is not None else None
             where = f"line {line}: " if line else ""
             quiet = typ in ("missing", "extra_forbidden") or not loc
-            got = "" if quiet else f" (got {_short(err.get('input'))})"
+            got = "" if quiet else f" (got {_short(value)})"
             rows.append(f"{where}{key}: {msg}{got}")
             if not first:
-                first = {"key": key, "line": line, "value": err.get("input"), "expected": msg}
+                first = {"key": key, "line": line, "value": value, "expected": msg}
         head = f"invalid study file {str(file)!r}" if file is not None else "invalid study"
         text_msg = head + ": " + rows[0] if len(rows) == 1 else head + ":\n  " + "\n  ".join(rows)
         raise StudyFileError(text_msg, file=Path(file) if file else None, **first) from None
     if file is not None:
         _resolve_paths(study, Path(file))
     return study
+
+
+def _value_at(data: Any, loc: Sequence[Any]) -> Any:
+    """The value at key path ``loc`` in the parsed data (``None`` when it is not there)."""
+    for part in loc:
+        try:
+            data = data[part]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return data
 
 
 def _parse_loc(key: str) -> tuple[Any, ...]:
