@@ -17,7 +17,7 @@ designs) so the timed sweep measures steady operation; pool start-up is reported
 
 Reported per route: evaluations per second, speed-up of 2 workers over serial, model evaluations
 per design (as counted by the adapter's solver), and the overhead against the raw model cost:
-``raw = model_evaluations x t_raw`` with ``t_raw`` one raw model evaluation timed directly (the
+``raw = model_evaluations x t_raw`` with ``t_raw`` one raw model evaluation timed directly (CPU time, the
 Python model's ``f(x, u)``; for the FMU one ``fmi2SetReal`` + ``fmi2GetDerivatives`` pair through
 fmpy), ``overhead = worker-seconds / raw`` (worker-seconds = wall time x number of workers).
 Jacobian / directional-derivative calls are not in ``model_evaluations``; the overhead includes them.
@@ -60,7 +60,7 @@ def pg_study(model: str, adapter: str) -> dict[str, Any]:
 
 
 def raw_python(repeat: int = 200_000) -> float:
-    """Seconds per raw ``PGCSTR.f(x, u)`` call at the nominal point."""
+    """CPU seconds per raw ``PGCSTR.f(x, u)`` call at the nominal point (best of 5 batches)."""
     from crbridge_python.models.pg_cstr import PGCSTR
 
     model = PGCSTR()
@@ -68,15 +68,15 @@ def raw_python(repeat: int = 200_000) -> float:
     u = np.array([5.325, 18.712, 23.9])
     best = np.inf
     for _ in range(5):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         for _ in range(repeat // 5):
             model.f(x, u)
-        best = min(best, (time.perf_counter() - t0) / (repeat // 5))
+        best = min(best, (time.process_time() - t0) / (repeat // 5))
     return best
 
 
 def raw_fmu(path: Path, repeat: int = 200_000) -> float:
-    """Seconds per raw ``fmi2SetReal`` (qw) + ``fmi2GetDerivatives`` pair through fmpy."""
+    """CPU seconds per raw ``fmi2SetReal`` (qw) + ``fmi2GetDerivatives`` pair through fmpy (best of 5)."""
     from ctypes import c_double
 
     from fmpy import extract, read_model_description
@@ -102,11 +102,11 @@ def raw_fmu(path: Path, repeat: int = 200_000) -> float:
     best = np.inf
     try:
         for _ in range(5):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             for _ in range(repeat // 5):
                 fmu.setReal(vr, [5.325])
                 fmu.getDerivatives(dx, nx)
-            best = min(best, (time.perf_counter() - t0) / (repeat // 5))
+            best = min(best, (time.process_time() - t0) / (repeat // 5))
     finally:
         fmu.terminate()
         fmu.freeInstance()

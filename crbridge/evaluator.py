@@ -450,7 +450,8 @@ class Evaluator:
         Returns
         -------
         dict
-            The metrics, plus ``seconds`` (wall time), ``model_evaluations`` and ``cached``.
+            The metrics, plus the bookkeeping ``seconds`` (wall time), ``cpu_seconds``,
+            ``model_evaluations``, ``restarted`` and ``cached``.
 
         Raises
         ------
@@ -856,7 +857,8 @@ def sweep(
             records.append((keys[i], row))
             if not row["error"]:
                 ev.stats.misses += 1
-                ev.stats.evaluations["model"] += int(row.get("model_evaluations", 0))
+                if executor is not None:  # in-process evaluations count themselves
+                    ev.stats.evaluations["model"] += int(row.get("model_evaluations", 0))
                 if ev.use_cache:
                     ev._cache[keys[i]] = {k: v for k, v in row.items() if k != "error"}
         if path is not None:

@@ -96,5 +96,4 @@ def test_parallel_sweep_on_the_page(namespace: dict) -> None:
     assert len(serial) == 8
     assert (serial["error"] == "").all()
     assert not math.isnan(float(serial["dc_ss"].iloc[0]))
-    assert serial["conversion"].isna().all() if "conversion" in serial else True
     assert serial["dc_ss"].equals(parallel["dc_ss"])

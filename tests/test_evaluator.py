@@ -417,6 +417,10 @@ def test_sweep_uses_and_fills_the_cache_and_dedupes() -> None:
     ev.evaluate({"V": 1.0})
     out = sweep(ev, [{"V": 1.0}, {"V": 1.3}, {"V": 1.3}])
     assert list(out["cached"]) == [True, False, True]
+    assert (ev.stats.hits, ev.stats.misses) == (2, 2)
+    assert ev.stats.evaluations["model"] == sum(
+        [Evaluator(pg_study()).evaluate({"V": v})["model_evaluations"] for v in (1.0, 1.3)]
+    )  # V = 1.0 evaluated fresh, V = 1.3 from the rewound (fresh) state of the sweep's chunk
     assert out.loc[1, "dc_ss"] == out.loc[2, "dc_ss"]
     assert ev.evaluate({"V": 1.3})["cached"] is True
 
