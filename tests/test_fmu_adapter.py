@@ -686,3 +686,16 @@ def test_tunable_parameter_goes_through_event_mode(
         s.set_values({"qw": 5.325})
         assert s.solve().converged
         np.testing.assert_allclose(s.get_array(PG_OUTPUTS), y0, rtol=1e-12)
+
+
+def test_model_description_read_once_per_adapter(pg_cstr_fmu2: Path, extract_dir: str) -> None:
+    a = FMUAdapter()
+    with (
+        a.open(pg_cstr_fmu2, extract_dir=extract_dir) as s1,
+        a.open(pg_cstr_fmu2, extract_dir=extract_dir) as s2,
+    ):
+        assert s1.model is s2.model  # loaded once, instantiated twice
+        assert s1.raw is not s2.raw
+    a.clear_cache()
+    with a.open(pg_cstr_fmu2, extract_dir=extract_dir) as s3:
+        assert s3.model is not s1.model

@@ -37,6 +37,10 @@ class FMUAdapter(Adapter):
     def __init__(self) -> None:
         self._models: dict[tuple[str, str, float, str], Any] = {}
 
+    def clear_cache(self) -> None:
+        """Forget the FMUs read so far (the next :meth:`open` reads the model description again)."""
+        self._models.clear()
+
     @classmethod
     def can_open(cls, ref: Any) -> bool:
         """An ``.fmu`` path, or a folder holding ``modelDescription.xml`` (an extracted FMU)."""
