@@ -306,3 +306,32 @@ def test_one_and_three_disturbances(cases, tmp_path):
     np.testing.assert_allclose(b.dc_steady.iloc[:, -1], np.linalg.norm(u, axis=0), rtol=1e-9)
     with pytest.raises(AnalysisError, match="3 numbers"):
         analyse(P, three, AnalysisOptions(directions=[[1, 0]]), dynamic=False)
+
+
+def test_explicit_pairing_is_used_and_checked(cases):
+    P, Pd = plant(cases["shell_process"])
+    a = analyse(P, Pd, AnalysisOptions(pairing={"y1": "u2", "y2": "u1"}, n_w=20), name="off")
+    assert a.pairing == {"y1": "u2", "y2": "u1"}
+    assert a.verdicts[0].startswith("pair y1-u2, y2-u1; lambda12 = -0.7")
+    assert any(v.startswith("warning: negative steady-state relative gain") for v in a.verdicts)
+    assert any("unstable with integral action" in v for v in a.verdicts)
+    with pytest.raises(AnalysisError, match=r"missing \['y2'\]"):
+        analyse(P, Pd, AnalysisOptions(pairing={"y1": "u1"}, n_w=20))
+    with pytest.raises(AnalysisError, match="used twice"):
+        analyse(P, Pd, AnalysisOptions(pairing={"y1": "u1", "y2": "u1"}, n_w=20))
+
+
+def test_report_without_matplotlib_still_writes_tables_and_html(shell, tmp_path, monkeypatch):
+    import copy
+    import sys
+
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.setitem(sys.modules, name, None)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    a = copy.deepcopy(shell)
+    paths = write_report(a, tmp_path / "nofig")
+    assert "dc_map" not in paths
+    assert not list((tmp_path / "nofig").glob("*.png"))
+    assert paths["html"].is_file() and paths["gains"].is_file()
+    assert any("matplotlib is not installed" in n for n in a.notes)
+    assert "matplotlib is not installed" in paths["html"].read_text()

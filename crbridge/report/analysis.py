@@ -360,21 +360,46 @@ def analyse(
         if getattr(options, "closed_loop_tau", None):
             wc = 1.0 / float(options.closed_loop_tau)
             band = np.logspace(np.log10(wc / 3), np.log10(wc * 3), 30)
-    pair_table = recommend_pairing(Pc if dynamic else gains_c, w=band) if len(ctrl) > 1 else None
+    explicit = getattr(options, "pairing", "auto")
+    explicit = None if explicit == "auto" else dict(explicit)
+    if explicit is not None:
+        missing = [y for y in ctrl if y not in explicit]
+        used = [explicit[y] for y in ctrl if y in explicit]
+        if missing or len(set(used)) != len(used):
+            msg = (
+                f"analysis.pairing must give one distinct MV for every controlled output {ctrl}; "
+                f"got {explicit}" + (f" (missing {missing})" if missing else " (an MV is used twice)")
+            )
+            raise AnalysisError(msg, key="analysis.pairing", value=explicit)
+    pair_table = None
+    if len(ctrl) > 1:
+        from crbridge.analysis.pairing import MAX_PAIRING_SIZE
+
+        if len(ctrl) <= MAX_PAIRING_SIZE:
+            pair_table = recommend_pairing(Pc if dynamic else gains_c, w=band)
+        elif explicit is None:
+            msg = (
+                f"{len(ctrl)} loops are too many to enumerate every pairing (at most {MAX_PAIRING_SIZE}); "
+                "give the pairing in analysis.pairing"
+            )
+            raise AnalysisError(msg, key="analysis.pairing")
+        else:
+            notes = [*notes, f"pairings not ranked: {len(ctrl)} loops exceed {MAX_PAIRING_SIZE}"]
     pairs_col = None if pair_table is None else list(pair_table["pairs"])
-    if getattr(options, "pairing", "auto") == "auto":
+    if explicit is None:
         if pair_table is None:
             pairing = {ctrl[0]: mvs[0]}
         else:
             ok = pair_table[pair_table["feasible"]]
             if ok.empty:
-                reasons = "; ".join(f"{r.pairing}: {r.reason}" for r in pair_table.itertuples())
-                msg = f"no workable pairing: every candidate is rejected ({reasons})"
+                reasons = "; ".join(f"{r.pairing}: {r.reason}" for r in pair_table.head(4).itertuples())
+                more = f" and {len(pair_table) - 4} more" if len(pair_table) > 4 else ""
+                msg = f"no workable pairing: every candidate is rejected ({reasons}{more})"
                 raise AnalysisError(msg)
             first = int(np.flatnonzero(pair_table["feasible"].to_numpy())[0])
             pairing = {str(y): str(u) for y, u in pairs_col[first]}
     else:
-        pairing = {y: options.pairing[y] for y in ctrl}
+        pairing = {y: explicit[y] for y in ctrl}
     ni = float(niederlinski(gains_c, pairing)) if len(ctrl) > 1 else None
     if pair_table is not None:
         pair_table = pair_table.drop(columns=["pairs"])

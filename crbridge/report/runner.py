@@ -386,7 +386,7 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
         return None, ["no heuristic vs identified table: the plant has no heuristic dynamics"]
     taus = [t for row in heuristic.elements for el in row for t in el.tau] or [1.0]
     thetas = [el.theta for row in heuristic.elements for el in row] or [0.0]
-    horizon = study.heuristics.identify_horizon or 8.0 * max(taus) + 2.0 * max(thetas)
+    horizon = study.heuristics.identify_horizon or 6.0 * max(taus) + 2.0 * max(thetas)
     nominal = {i.name: i.nominal for i in study.inputs if i.nominal is not None}
     log(f"identifying dynamics: stepping {len(heuristic.inputs)} inputs over {horizon:.3g} time units")
     session = open_session(study.model, study.adapter, study.adapter_options)
@@ -399,7 +399,7 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
             list(heuristic.outputs),
             steps=0.01,
             t_final=float(horizon),
-            n_points=201,
+            n_points=121,
         )
     finally:
         session.close()
