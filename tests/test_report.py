@@ -332,6 +332,7 @@ def test_report_without_matplotlib_still_writes_tables_and_html(shell, tmp_path,
     paths = write_report(a, tmp_path / "nofig")
     assert "dc_map" not in paths
     assert not list((tmp_path / "nofig").glob("*.png"))
-    assert paths["html"].is_file() and paths["gains"].is_file()
+    assert paths["html"].is_file()
+    assert paths["gains"].is_file()
     assert any("matplotlib is not installed" in n for n in a.notes)
     assert "matplotlib is not installed" in paths["html"].read_text()
