@@ -125,6 +125,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("validate", help="check a study file without running it")
     v.add_argument("study", type=Path, help="study file (TOML)")
+    v.add_argument(
+        "--check-model",
+        action="store_true",
+        help="also open the model and check that every variable the study names exists",
+    )
     common(v)
 
     ad = sub.add_parser("adapters", help="list the installed adapters")
@@ -175,8 +180,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from crbridge.studyfile import load_study
 
     study = load_study(args.study)
+    checked = _check_model_names(study) if getattr(args, "check_model", False) else None
     info = {
         "ok": True,
+        "model_checked": checked is not None,
         "file": str(args.study),
         "name": study.name,
         "kind": study.kind,
@@ -192,6 +199,8 @@ def cmd_validate(args: argparse.Namespace) -> int:
         _print_json(info)
     else:
         what = study.model if study.kind == "model" else f"linear {study.kind}"
+        if checked is not None:
+            what += ", every variable found in the model"
         _say(
             args,
             (
@@ -200,6 +209,35 @@ def cmd_validate(args: argparse.Namespace) -> int:
             ),
         )
     return EXIT_OK
+
+
+def _check_model_names(study: Any) -> list[str] | None:
+    """Open the study's model and check every named variable; returns the model's variable names."""
+    from crbridge.errors import UnknownVariableError, close_matches
+    from crbridge.execution import open_session
+    from crbridge.report.runner import resolve_model_ref
+
+    if study.kind != "model":
+        return None
+    session = open_session(resolve_model_ref(study.model), study.adapter, study.adapter_options)
+    try:
+        names = [v.name for v in session.variables()]
+    finally:
+        session.close()
+    wanted = [(f"manipulated[{i}]", v.name) for i, v in enumerate(study.manipulated)]
+    wanted += [(f"disturbances[{i}]", v.name) for i, v in enumerate(study.disturbances)]
+    wanted += [(f"controlled[{i}]", v.name) for i, v in enumerate(study.controlled)]
+    for p, part in enumerate(study.parts):
+        wanted += [(f"parts[{p}].inputs[{i}]", v.name) for i, v in enumerate(part.inputs)]
+        wanted += [(f"parts[{p}].outputs[{i}]", v.name) for i, v in enumerate(part.outputs)]
+    for key, name in wanted:
+        if name not in names:
+            hint = close_matches(name, names)
+            msg = f"{study.name!r}: {key}.name = {name!r} is not a variable of the model {study.model!r}" + (
+                f"; did you mean {', '.join(repr(h) for h in hint)}?" if hint else ""
+            )
+            raise UnknownVariableError(msg, variable=name, key=key, matches=hint)
+    return names
 
 
 def cmd_adapters(args: argparse.Namespace) -> int:

@@ -107,6 +107,20 @@ def test_validate_error_is_one_line_with_key_and_line(tmp_path, capsys):
     assert "Traceback" not in err[0]
 
 
+def test_validate_check_model_finds_misspelt_variables(tmp_path, capsys):
+    text = (EXAMPLES / "column.toml").read_text().replace('name = "xB_out"', 'name = "xb_out"')
+    p = tmp_path / "col.toml"
+    p.write_text(text)
+    assert cli.main(["validate", str(p)]) == 0  # the file itself is fine
+    capsys.readouterr()
+    assert cli.main(["validate", str(p), "--check-model"]) == 2
+    err = capsys.readouterr().err
+    assert "controlled[1].name = 'xb_out' is not a variable of the model 'column'" in err
+    assert "'xB_out'" in err
+    assert cli.main(["validate", str(EXAMPLES / "column.toml"), "--check-model", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["model_checked"] is True
+
+
 def test_usage_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as info:
         cli.main(["run"])
