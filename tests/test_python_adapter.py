@@ -470,3 +470,18 @@ def test_session_capabilities_are_narrowed_to_the_model():
     with PythonAdapter().open(Local) as s:
         assert not s.capabilities.reopen
     assert PythonAdapter.capabilities.holdups  # the adapter still declares the maximum
+
+
+def test_root_outside_declared_state_bounds_is_rejected():
+    """From a poor guess Newton lands on C < 0 (no steady state); the adapter rejects it."""
+    from crbridge import open_model
+
+    with open_model("pg_cstr", initial_state=[0.5, 50.0]) as s:
+        info = s.solve()
+        values = s.get_values(["C", "T_out"])
+    lower = {v.name: v.lower for v in s.variables()}["C"]
+    assert values["C"] >= lower
+    if info.converged:
+        assert values["T_out"] == pytest.approx(82.467, abs=1e-3)
+    else:
+        assert "outside the declared bounds" in info.message

@@ -294,6 +294,9 @@ class PythonSession(Session):
             raise AdapterError(msg, adapter="python")
         self._in = tuple(model.inputs)
         self._st = tuple(model.states) if self._form != "explicit" else ()
+        # declared state bounds: a root outside them (C < 0 kmol/m3 ...) is no steady state
+        self._x_lower = np.array([v.lower for v in self._st], dtype=float)
+        self._x_upper = np.array([v.upper for v in self._st], dtype=float)
         self._out = tuple(model.outputs)
         self._par = tuple(model.parameters)
         self._where: dict[str, tuple[int, int]] = {}
@@ -641,6 +644,14 @@ class PythonSession(Session):
                             except Exception as exc:
                                 raise self._model_error(exc, "the residuals") from exc
                             iterations += its
+                            outside = (xs < self._x_lower) | (xs > self._x_upper)
+                            if outside.any():
+                                names = [v.name for v, o in zip(self._st, outside, strict=True) if o]
+                                message = (
+                                    f"{method} found a root outside the declared bounds of {names} "
+                                    f"({dict(zip(self._state_names(), xs.tolist(), strict=True))}); rejected"
+                                )
+                                continue
                             fx = np.asarray(model.f(xs, u), dtype=float)
                             n_eval += 1
                             norm = float(np.abs(fx).max()) if np.isfinite(fx).all() else math.inf
