@@ -316,6 +316,26 @@ class StudyFile(Study):
     plant: LinearPlant | None = None
     flowsheet: dict[str, LinearPart] | None = None
 
+    @model_validator(mode="before")
+    @classmethod
+    def _linear_inputs_scaled(cls, data: Any) -> Any:
+        """A linear plant's inputs without allowed_change are already scaled: allowed change 1."""
+        if not isinstance(data, dict) or data.get("model") is not None:
+            return data
+        if "plant" not in data and "flowsheet" not in data:
+            return data
+        data = dict(data)
+        for key in ("manipulated", "disturbances"):
+            items = data.get(key)
+            if isinstance(items, list):
+                data[key] = [
+                    {**item, "allowed_change": 1.0}
+                    if isinstance(item, dict) and item.get("allowed_change") is None
+                    else ({"name": item, "allowed_change": 1.0} if isinstance(item, str) else item)
+                    for item in items
+                ]
+        return data
+
     @field_validator("connections", mode="before")
     @classmethod
     def _connection_lists(cls, v: Any) -> Any:
@@ -465,6 +485,31 @@ def _check_matrix(what: str, rows: Sequence[Sequence[Any]], ny: int, nu: int) ->
     if len(rows) != ny or any(len(r) != nu for r in rows):
         got = (len(rows), sorted({len(r) for r in rows}))
         msg = f"{what}: expected {ny} rows (controlled outputs) of {nu} elements, got {got}"
+        raise ValueError(msg)
+    for i, row in enumerate(rows):
+        for j, el in enumerate(row):
+            k = el.get("k", 0.0) if isinstance(el, Mapping) else el
+            if isinstance(k, float | int) and not math.isfinite(k):
+                msg = f"{what}[{i}][{j}]: expected a finite gain, got {k!r}"
+                raise ValueError(msg)
+            if isinstance(el, Mapping) and "k" not in el and "num" not in el:
+                msg = (
+                    f"{what}[{i}][{j}]: element {dict(el)!r} has no gain; expected a table with k "
+                    "(e.g. {k = 2.0, tau = [5.0], theta = 1.0}) or a number"
+                )
+                raise ValueError(msg)
+
+
+def _check_unique_names(lists: Mapping[str, Sequence[str]]) -> None:
+    """Each name once per list, and no input both an MV and a DV."""
+    for what, names in lists.items():
+        dups = sorted({n for n in names if list(names).count(n) > 1})
+        if dups:
+            msg = f"{what}: {dups} listed more than once; each variable may appear once"
+            raise ValueError(msg)
+    both = sorted(set(lists.get("mvs", ())) & set(lists.get("dvs", ())))
+    if both:
+        msg = f"dvs: {both} listed both as manipulated variable (mvs) and disturbance (dvs)"
         raise ValueError(msg)
 
 
@@ -813,8 +858,19 @@ class _ModelBlock(_Strict):
     controlled: list[str] | None = None
     analysis: AnalysisOptions = Field(default_factory=AnalysisOptions)
 
+    @field_validator("ranges", mode="before")
+    @classmethod
+    def _ranges_numbers(cls, v: Any) -> Any:
+        if isinstance(v, Mapping):
+            for name, r in v.items():
+                if isinstance(r, bool):
+                    msg = f"expected an allowed change > 0 for {name!r}, got the boolean {str(r).lower()}"
+                    raise ValueError(msg)  # noqa: TRY004 - pydantic reports ValueError only
+        return v
+
     @model_validator(mode="after")
     def _shapes(self) -> _ModelBlock:
+        _check_unique_names({"outputs": self.outputs, "mvs": self.mvs, "dvs": self.dvs})
         if self.controlled is not None:
             bad = [c for c in self.controlled if c not in self.outputs]
             if bad:

@@ -32,6 +32,7 @@ def test_there_is_an_example_for_every_bundled_model():
         "lsf_columns.toml",
     } <= set(STUDIES)
     assert (EXAMPLES / "shell_linear.json").is_file()
+    assert (EXAMPLES / "shell_linear.toml").is_file()
 
 
 @pytest.mark.parametrize("name", STUDIES)
@@ -133,3 +134,17 @@ def test_column_example(tmp_path):
     assert a.tuning is not None
     assert (a.tuning["tau"] > 0).all()
     assert (tmp_path / "column.toml" / "drga.png").is_file()
+
+
+def test_shell_linear_study_file_is_the_published_plant(tmp_path, cases):
+    s = cases["shell_process"]
+    study = load_study(EXAMPLES / "shell_linear.toml")
+    assert study.kind == "plant"
+    assert s["P"] == study.plant.P
+    assert study.plant.Pd == s["Pd"]
+    assert study.ranges() == {"u1": 1.0, "u2": 1.0, "d1": 1.0, "d2": 1.0}  # already scaled
+    a = run("shell_linear.toml", tmp_path).analysis
+    for loop, ref in s["expected"]["imc_pi_lambda_2theta"].items():
+        assert a.tuning.loc[loop, "Kc"] == pytest.approx(ref["Kc"], abs=0.006)
+        assert a.tuning.loc[loop, "tau_i"] == pytest.approx(ref["tau_i"], rel=0.01)
+    assert a.verdicts[0] == "pair y1-u1, y2-u2; lambda11 = 1.7"
