@@ -473,12 +473,25 @@ class Study(_Strict):
         return [*self.manipulated, *self.disturbances]
 
 
+#: Names pydantic puts in an error location for the member of a union or a validator, never keys
+#: of a study (``span.constrained-float``, ``P[0][0].float``, ``function-after[...]``).
+_UNION_TAG = re.compile(
+    r"^(function-\w+\[.*\]|function-\w+|lambda.*|constrained-\w+|literal\[.*\]|"
+    r"(float|int|str|bool|list|dict|tuple|set)(\[.*\])?|is-instance\[.*\]|lax-or-strict\[.*\])$"
+)
+
+
+def is_union_tag(part: str) -> bool:
+    """Whether a pydantic error-location part names a union member or validator, not a key."""
+    return bool(_UNION_TAG.match(part))
+
+
 def _loc_to_path(loc: tuple[Any, ...]) -> str:
     out = ""
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and part.startswith(("function-", "lambda")):
+        elif isinstance(part, str) and is_union_tag(part):
             continue
         else:
             out += ("." if out else "") + str(part)

@@ -37,7 +37,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from crbridge.errors import StudyFileError, close_matches
-from crbridge.study import Study, reject_lax_scalars
+from crbridge.study import Study, is_union_tag, reject_lax_scalars
 
 __all__ = [
     "FIGURES",
@@ -572,7 +572,7 @@ def locate_key(text: str, loc: Sequence[Any]) -> int | None:
         Key path, e.g. ``("manipulated", 0, "allowed_change")``.
     """
     table = _key_lines(text)
-    loc = tuple(x for x in loc if not (isinstance(x, str) and x.startswith(("function-", "lambda"))))
+    loc = tuple(x for x in loc if not (isinstance(x, str) and is_union_tag(x)))
     for k in range(len(loc), 0, -1):
         if loc[:k] in table:
             return table[loc[:k]]
@@ -584,7 +584,7 @@ def _loc_str(loc: Sequence[Any]) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif isinstance(part, str) and part.startswith(("function-", "lambda")):
+        elif isinstance(part, str) and is_union_tag(part):
             continue
         else:
             out += ("." if out else "") + str(part)
