@@ -12,8 +12,13 @@ condition number, conversion):
 * ``fmu in-process``  - the same FMU loaded in the evaluating process (``isolate=False``);
 
 each serially (``executor=None``) and with ``ProcessPoolExecutor(2)`` (``spawn`` start method).
-The pools are warmed up first (each worker imports crbridge and opens the model on a few other
-designs) so the timed sweep measures steady operation; pool start-up is reported separately.
+The pools are warmed up first (both workers are started, and each imports crbridge, opens the
+model and evaluates one other design in its initializer) so the timed sweep measures steady
+operation; pool start-up is reported separately.
+
+Baseline side by side: the speed-up the machine gives a purely CPU-bound task (raw model
+evaluations) split over 2 processes, measured before and after the routes; on a shared machine it
+is well below 2 and bounds the sweep's speed-up.
 
 Reported per route: evaluations per second, speed-up of 2 workers over serial, model evaluations
 per design (as counted by the adapter's solver), and the overhead against the raw model cost:
@@ -42,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from crbridge.evaluator import Evaluator, sweep
+from crbridge.evaluator import Evaluator, _worker_chunk, sweep
 
 
 def pg_study(model: str, adapter: str) -> dict[str, Any]:
@@ -113,6 +118,39 @@ def raw_fmu(path: Path, repeat: int = 200_000) -> float:
     return best
 
 
+def _spin(n: int) -> float:
+    """CPU-bound baseline task: ``n`` raw Python model evaluations; returns its wall time (s)."""
+    from crbridge_python.models.pg_cstr import PGCSTR
+
+    model = PGCSTR()
+    x = np.array([0.06, 82.4])
+    u = np.array([5.325, 18.712, 23.9])
+    t0 = time.perf_counter()
+    for _ in range(n):
+        model.f(x, u)
+    return time.perf_counter() - t0
+
+
+def parallel_capacity(workers: int = 2, n: int = 300_000) -> float:
+    """Speed-up the machine gives *now* to a purely CPU-bound task split over ``workers`` processes.
+
+    The baseline run side by side with the evaluator's pools: the same work (``workers`` tasks
+    of ``n`` raw model evaluations) once on one worker, once on ``workers`` workers at the same
+    time; 2.0 on an idle 2-core machine, less when other processes hold the cores.
+    """
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        list(pool.map(time.sleep, [0.3] * workers))  # start every worker
+        pool.submit(_spin, 1000).result()
+        t0 = time.perf_counter()
+        for _ in range(workers):
+            pool.submit(_spin, n).result()
+        serial = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        list(pool.map(_spin, [n] * workers))
+        parallel = time.perf_counter() - t0
+    return serial / parallel
+
+
 def run_route(
     study: dict[str, Any], isolate: bool, designs: list[dict[str, float]], workers: int, chunk: int
 ) -> dict[str, Any]:
@@ -128,8 +166,15 @@ def run_route(
         ev.close()
     else:
         t0 = time.perf_counter()
-        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-            sweep(ev, warm, chunk_size=1, executor=pool)  # start the workers, open the model in each
+        # every worker builds its evaluator and evaluates one design when it starts (initializer);
+        # the pool spawns workers on demand, so two overlapping sleeps make it start both now
+        with ProcessPoolExecutor(
+            workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=_worker_chunk,
+            initargs=(ev.config(), warm[:1]),
+        ) as pool:
+            list(pool.map(time.sleep, [0.5] * workers))
             startup = time.perf_counter() - t0
             t0 = time.perf_counter()
             frame = sweep(ev, designs, chunk_size=chunk, executor=pool)
@@ -182,6 +227,7 @@ def main() -> None:
     print(header)
     print("-" * len(header))
     results: dict[tuple[str, int], dict[str, Any]] = {}
+    capacity = [parallel_capacity()]
     for name in [r.strip() for r in args.routes.split(",") if r.strip()]:
         study, isolate, t_raw = routes[name]
         for workers in (0, 2):
@@ -196,6 +242,11 @@ def main() -> None:
                 f"{1e3 * r['cpu'] / args.n:>12.3f}{r['n_model'] / args.n:>16.2f}{raw:>9.4f}"
                 f"{worker_s / raw:>10.0f}{r['cpu'] / raw:>9.0f}"
             )
+    capacity.append(parallel_capacity())
+    print(
+        f"baseline: a CPU-bound task split over 2 processes ran {capacity[0]:.2f}x (before) and "
+        f"{capacity[1]:.2f}x (after) faster than on one: the parallelism the machine offered"
+    )
     # identical results whatever the executor (exact equality of the metric columns)
     for name in {n for n, _ in results}:
         a, b = results[(name, 0)]["frame"], results[(name, 2)]["frame"]
