@@ -895,6 +895,78 @@ def test_faulty_error_status_and_nan_output(
     assert h.dx()[0] == pytest.approx(4.0)
 
 
+# --- log messages of several FMI 2.0 instances in one process -------------------------------------------
+
+# fmpy's native logger proxy (fmpy/logging: it formats the printf-style message of an FMI 2.0 logger
+# call) forwards every message of every FMI 2.0 instance to ONE process-wide function pointer, the
+# one given to the last addLoggerProxy() call. The FMU adapter used to pass a per-instance ctypes
+# callback there: once that instance was garbage-collected the pointer dangled, and the next error
+# message logged by any FMI 2.0 instance in the process (here one on fmpy's default callbacks)
+# jumped into freed memory: a segmentation fault. Run in a child so a crash fails this test only.
+_LOGGER_SCRIPT = textwrap.dedent(
+    """
+    import ctypes, gc, sys
+    from pathlib import Path
+    from crbridge_fmu import FMUAdapter
+    from crbridge.errors import FMUError
+    from fmpy import extract, read_model_description
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import FMU2Slave
+    path, work = sys.argv[1], Path(sys.argv[2])
+    adapter = FMUAdapter()
+    live = adapter.open(path, interface="cs", extract_dir=str(work / "live"))
+    for i in range(3):  # sessions opened and closed earlier: their callbacks are garbage
+        with adapter.open(path, interface="cs", extract_dir=str(work / f"gone{i}")):
+            pass
+    gc.collect()
+    junk = [ctypes.CFUNCTYPE(None, ctypes.c_int)(lambda x: None) for _ in range(200)]  # reuse freed thunks
+    del junk
+    gc.collect()
+    md = read_model_description(path)
+    unzip = extract(path, unzipdir=str(work / "plain"))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier="pg_cstr", instanceName="plain")
+    fmu.instantiate()  # fmpy's default callbacks
+    print("calling", flush=True)
+    try:
+        fmu.fmi2DeSerializeFMUstate(fmu.component, b"x" * 8, 8, ctypes.byref(ctypes.c_void_p()))
+    except FMICallException as exc:
+        print("returned", exc.status, flush=True)
+    raw = live.raw.fmu
+    try:
+        raw.fmi2DeSerializeFMUstate(raw.component, b"y" * 16, 16, ctypes.byref(ctypes.c_void_p()))
+    except FMUError as exc:
+        print("session error:", exc, flush=True)
+    live.close()
+    fmu.terminate()
+    fmu.freeInstance()
+    """
+)
+
+
+def test_fmi2_log_messages_after_freed_adapter_instances_do_not_crash(
+    build_project_fmu: Callable[[str, int], Path], tmp_path: Path
+) -> None:
+    path = build_project_fmu("pg_cstr", 2)
+    proc = subprocess.run(
+        [sys.executable, "-c", _LOGGER_SCRIPT, str(path), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        preexec_fn=_no_core_dump if os.name == "posix" else None,
+        check=False,
+    )
+    assert proc.returncode == 0, f"child exited with {proc.returncode}\n{proc.stdout}\n{proc.stderr}"
+    lines = proc.stdout.splitlines()
+    assert "returned 3" in lines  # fmi2Error, after the FMU logged why
+    # fmpy's default logger still prints the message of the instance on its default callbacks ...
+    assert any(line.startswith("[ERROR] deserializeFMUState: 8 bytes given") for line in lines)
+    # ... and the adapter session's error carries its own message, not the other instance's
+    (session,) = [line for line in lines if line.startswith("session error:")]
+    assert "deserializeFMUState: 16 bytes given" in session
+    assert "8 bytes given" not in session
+
+
 # --- docs/fmus.md ---------------------------------------------------------------------------------------
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "fmus.md"

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import itertools
 from ctypes import POINTER, byref, c_bool, c_double, c_int, c_uint, c_void_p
 from pathlib import Path
 from typing import Any
@@ -69,6 +70,58 @@ _CLASSES: dict[tuple[int, str], type] | None = None
 
 def _ptr(a: np.ndarray) -> Any:
     return a.ctypes.data_as(_DOUBLE_P)
+
+
+# --- FMI 2.0 log messages -------------------------------------------------------------------------
+# An FMI 2.0 logger is variadic (printf-style), which ctypes cannot receive, so fmpy ships a native
+# proxy (fmpy/logging) that formats the message and then calls ONE process-wide function pointer:
+# the logger of the struct given to the last ``addLoggerProxy()`` call, shared by every FMI 2.0
+# instance in the process (fmpy's default callbacks included). A per-instance ctypes callback there
+# dangles once its instance is garbage-collected, and the next message any FMI 2.0 FMU logs jumps into
+# freed memory (segmentation fault). So the proxy's target is one dispatcher that lives as long as
+# the process: it routes each message by ``componentEnvironment`` (a key per instance) to the log of
+# the instance that sent it, and any other message (fmpy's default callbacks pass NULL) to fmpy's
+# ``printLogMessage``, as fmpy does without crbridge.
+_LOGS2: dict[int, collections.deque[str]] = {}
+_LOG_KEYS = itertools.count(1)
+_THUNKS2: dict[str, Any] = {}  # the dispatcher and memory callbacks (ctypes thunks), never freed
+
+
+def _dispatch_log2(env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
+    with contextlib.suppress(Exception):  # an exception must not propagate into the FMU's C code
+        log = _LOGS2.get(int(env or 0))
+        if log is not None:
+            log.append(f"[{_label(status)}] {(message or b'').decode('utf-8', 'replace')}")
+        elif not env:
+            from fmpy.fmi1 import printLogMessage
+
+            printLogMessage(env, instance, status, category, message)
+
+
+def _fmi2_callbacks(key: int) -> Any:
+    """Callback functions of one FMI 2.0 instance: the shared proxy logger, ``componentEnvironment=key``."""
+    from fmpy import calloc, free
+    from fmpy.fmi2 import (
+        fmi2CallbackAllocateMemoryTYPE,
+        fmi2CallbackFreeMemoryTYPE,
+        fmi2CallbackFunctions,
+        fmi2CallbackLoggerTYPE,
+    )
+    from fmpy.logging import addLoggerProxy
+
+    if not _THUNKS2:
+        _THUNKS2["logger"] = fmi2CallbackLoggerTYPE(_dispatch_log2)
+        _THUNKS2["allocateMemory"] = fmi2CallbackAllocateMemoryTYPE(calloc)
+        _THUNKS2["freeMemory"] = fmi2CallbackFreeMemoryTYPE(free)
+    cb = fmi2CallbackFunctions()
+    cb.logger = _THUNKS2["logger"]
+    cb.allocateMemory = _THUNKS2["allocateMemory"]
+    cb.freeMemory = _THUNKS2["freeMemory"]
+    cb.componentEnvironment = key
+    # (re)points the process-wide target at the dispatcher (also repairing a target left dangling by
+    # another caller) and replaces cb.logger by the native proxy
+    addLoggerProxy(byref(cb))
+    return cb
 
 
 class RawFMU:
@@ -138,9 +191,6 @@ class RawFMU:
         self.freed = False
 
     # --- life cycle -----------------------------------------------------------------------------
-    def _logger2(self, env: Any, instance: bytes, status: int, category: bytes, message: bytes) -> None:
-        self.log.append(f"[{_label(status)}] {(message or b'').decode('utf-8', 'replace')}")
-
     def _logger3(self, env: Any, status: int, category: bytes, message: bytes) -> None:
         self.log.append(f"[{_label(status)}] {(message or b'').decode('utf-8', 'replace')}")
 
@@ -148,27 +198,17 @@ class RawFMU:
         fmu = self.fmu
         try:
             if self.version == 2:
-                from fmpy import calloc, free
-                from fmpy.fmi2 import (
-                    fmi2CallbackAllocateMemoryTYPE,
-                    fmi2CallbackFreeMemoryTYPE,
-                    fmi2CallbackFunctions,
-                    fmi2CallbackLoggerTYPE,
-                )
-                from fmpy.logging import addLoggerProxy
-
-                cb = fmi2CallbackFunctions()
-                cb.logger = fmi2CallbackLoggerTYPE(self._logger2)
-                cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-                cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-                addLoggerProxy(byref(cb))
-                self._callbacks = cb
-                fmu.instantiate(callbacks=cb)
+                self._log_key = next(_LOG_KEYS)
+                _LOGS2[self._log_key] = self.log
+                self._callbacks = _fmi2_callbacks(self._log_key)  # kept: the FMU may keep the pointer
+                fmu.instantiate(callbacks=self._callbacks)
             else:
                 fmu.instantiate(logMessage=self._logger3)
         except FMUError:
+            _LOGS2.pop(getattr(self, "_log_key", 0), None)
             raise
         except Exception as exc:
+            _LOGS2.pop(getattr(self, "_log_key", 0), None)
             log = "; ".join(list(self.log)[-5:])
             msg = f"could not instantiate FMU {self.file}: {exc}" + (f"; FMU log: {log}" if log else "")
             raise FMUError(msg, adapter="fmu", file=self.file, call="Instantiate") from exc
@@ -235,6 +275,7 @@ class RawFMU:
             self.fmu.terminate()
         with contextlib.suppress(FMUError):
             self.fmu.freeInstance()
+        _LOGS2.pop(getattr(self, "_log_key", 0), None)
 
     # --- values ---------------------------------------------------------------------------------
     def get_f64(self, vrs: Any, nvr: int, out: np.ndarray) -> np.ndarray:
