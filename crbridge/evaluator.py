@@ -286,7 +286,11 @@ class Evaluator:
         call_timeout: float = 120.0,
         cache: bool = True,
     ) -> None:
-        self.study = study if isinstance(study, Study) else Study.from_dict(study)
+        study = study if isinstance(study, Study) else Study.from_dict(study)
+        # the metrics use no holdup data: never ask the simulator for it (one call less per design)
+        self.study = study.model_copy(
+            update={"holdups": study.holdups.model_copy(update={"collect": "never"})}
+        )
         if self.study.model is None:
             msg = "the evaluator's study names no model (key 'model')"
             raise ValidationError(msg, key="model", value=None, expected="a model reference")

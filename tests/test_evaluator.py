@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shutil
+from collections.abc import Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ import pytest
 from crbridge_python.model import ODEModel, var
 
 import crbridge
+from crbridge.adapter import Adapter, Capabilities, Causality, Session, SolveInfo, Variable
 from crbridge.errors import ValidationError
 from crbridge.evaluator import (
     Evaluator,
@@ -302,18 +304,102 @@ def test_warm_start_spends_fewer_model_evaluations_than_cold() -> None:
     assert n_warm <= 0.9 * n_cold
 
 
+class RootSession(Session):
+    """A real session of ``0 = (x - p)(x - p + 3)``, ``y = x + u + d / 2``, solved by plain Newton
+    from the last state. Only the root ``x = p`` respects the declared bounds ``0 <= x <= 2.8``
+    (for p <= 2.8); which root Newton finds depends on the warm start, as with a real simulator."""
+
+    def __init__(self, adapter: Adapter) -> None:
+        self.adapter = adapter
+        self.values = {"u": 0.0, "d": 0.0, "p": 0.2}
+        self.x = 10.0
+
+    def variables(self) -> list[Variable]:
+        return [
+            Variable("u", Causality.INPUT, nominal=0.0, lower=-10.0, upper=10.0),
+            Variable("d", Causality.INPUT, nominal=0.0, lower=-10.0, upper=10.0),
+            Variable("p", Causality.PARAMETER, nominal=0.2, lower=0.0, upper=3.0),
+            Variable("x", Causality.STATE, nominal=10.0, lower=0.0, upper=2.8),
+            Variable("y", Causality.OUTPUT),
+        ]
+
+    def set_values(self, values: Mapping[str, float]) -> None:
+        for name, value in values.items():
+            if name not in self.values:
+                self.variable(name)  # UnknownVariableError with close matches
+            self.values[name] = float(value)
+
+    def get_values(self, names: Sequence[str]) -> dict[str, float]:
+        v = self.values
+        table = {**v, "x": self.x, "y": self.x + v["u"] + 0.5 * v["d"]}
+        for n in names:
+            if n not in table:
+                self.variable(n)
+        return {n: float(table[n]) for n in names}
+
+    def solve(self, timeout: float | None = None) -> SolveInfo:
+        p, x, n = self.values["p"], self.x, 0
+        while n < 60:
+            n += 1
+            f = (x - p) * (x - p + 3.0)
+            if abs(f) < 1e-13:
+                break
+            x -= f / (2.0 * x - 2.0 * p + 3.0)
+        self.x = x
+        res = abs((x - p) * (x - p + 3.0))
+        return SolveInfo(res < 1e-12, res, n, n, "newton")
+
+    def close(self) -> None:
+        pass
+
+
+class RootAdapter(Adapter):
+    """Adapter of :class:`RootSession` (no optional capability: restore by re-solving)."""
+
+    name = "root_test"
+    version = "1.0"
+    description = "two-root test model"
+    capabilities = Capabilities()
+
+    def open(self, ref: Any, **options: Any) -> Session:
+        return RootSession(self)
+
+
 def test_unphysical_warm_start_root_falls_back_to_the_fresh_state() -> None:
-    ev = Evaluator(pg_study(), report=["conversion", "C_out"], cache=False)
-    small = ev.evaluate({"V": 0.1})
+    study = {
+        "name": "roots",
+        "model": "roots",
+        "adapter": "test_evaluator:RootAdapter",
+        "manipulated": [{"name": "u", "allowed_change": 1.0}],
+        "disturbances": [{"name": "d", "allowed_change": 1.0}],
+        "controlled": ["y"],
+    }
+    ev = Evaluator(study, report=["x"], cache=False)
+    small = ev.evaluate({"p": 0.2})  # from the fresh x = 10: the root x = p
+    assert small["x"] == pytest.approx(0.2)
     assert small["restarted"] is False
-    # from V = 0.1's state Newton lands on a root with C < 0 (conversion > 1) for V = 1.135:
-    # C's declared lower bound is 0, so the evaluator solves again from the fresh state
-    big = ev.evaluate({"V": 1.135})
+    # from x = 0.2 Newton runs to the root x = p - 3 = -0.5 < 0 for p = 2.5: the evaluator sees the
+    # declared bound x >= 0 and solves again from the freshly opened state
+    with RootAdapter().open("roots") as raw:
+        raw.set_values({"p": 0.2})
+        raw.solve()
+        raw.set_values({"p": 2.5})
+        raw.solve()
+        assert raw.get_values(["x"])["x"] == pytest.approx(-0.5)  # what a bare warm start gives
+    big = ev.evaluate({"p": 2.5})
     assert big["restarted"] is True
-    assert big["C_out"] > 0
-    alone = Evaluator(pg_study(), report=["conversion"]).evaluate({"V": 1.135})
-    assert big["conversion"] == pytest.approx(alone["conversion"], rel=1e-9)
+    assert big["x"] == pytest.approx(2.5)
+    assert big["dc_ss"] == pytest.approx(0.5, rel=1e-6)  # P = 1, Pd = 1/2
+    alone = Evaluator(study).evaluate({"p": 2.5})
+    assert alone["restarted"] is False
     assert big["model_evaluations"] > alone["model_evaluations"]  # both attempts are counted
+    # p = 2.9: the warm start gives -0.1, the fresh start 2.9 > 2.8: no root within the bounds
+    out = sweep(ev, [{"p": 0.2}, {"p": 2.9}, {"p": 0.1}], chunk_size=3)
+    assert list(out["error"] == "") == [True, False, True]
+    assert out.loc[1, "error"].startswith("ConvergenceError")
+    assert "outside their declared bounds" in out.loc[1, "error"]
+    assert "also from the model's start values" in out.loc[1, "error"]
+    assert out.loc[2, "x"] == pytest.approx(0.1)
 
 
 def test_design_values_do_not_leak_into_later_designs() -> None:
@@ -493,10 +579,9 @@ def test_dask_local_cluster_gives_identical_results(monkeypatch: pytest.MonkeyPa
     for a, b in ((serial, par), (serial_pg, par_pg)):
         cols = _metric_columns(a)
         pd.testing.assert_frame_equal(a[cols], b[cols], check_exact=True)
-    # the smallest first reactors do not reach the hot branch: recorded the same way everywhere
     assert (serial.error == "").sum() >= 15
-    assert serial.loc[0, "error"].startswith("ConvergenceError")
-    assert list(serial.error) == list(par.error)
+    assert list(serial.error) == list(par.error)  # failures are recorded the same way everywhere
+    assert serial.loc[21, "error"].startswith("InputBoundsError")
 
 
 # --- the FMU path ---------------------------------------------------------------------------------
