@@ -699,3 +699,22 @@ def test_model_description_read_once_per_adapter(pg_cstr_fmu2: Path, extract_dir
     a.clear_cache()
     with a.open(pg_cstr_fmu2, extract_dir=extract_dir) as s3:
         assert s3.model is not s1.model
+
+
+def test_fmi2_log_messages_reach_the_session_that_sent_them(
+    build_project_fmu: Any, pg_cstr_fmu2: Path, adapter: FMUAdapter, extract_dir: str
+) -> None:
+    with (
+        adapter.open(pg_cstr_fmu2, extract_dir=extract_dir) as a,
+        adapter.open(build_project_fmu("faulty", 2), extract_dir=extract_dir) as b,
+    ):
+        b.set_values({"u": 19.0})
+        with pytest.raises(FMUError, match="error_at"):
+            b.solve()
+        assert any("error_at" in m for m in b.raw.log)
+        assert not any("error_at" in m for m in a.raw.log)
+        from crbridge_fmu._fmi import vr_array
+
+        with pytest.raises(FMUError, match="T_out is calculated"):  # formatted by fmpy's proxy
+            a.raw.set_f64(vr_array([a.model.elements["T_out"].vr]), 1, np.array([1.0]))
+        assert not any("T_out" in m for m in b.raw.log)
