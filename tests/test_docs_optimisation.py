@@ -70,7 +70,18 @@ def test_smallest_volume_meets_both_constraints(namespace: dict) -> None:
             s.solve()
             assert (s.get_values(["conversion"])["conversion"] >= 0.95) is ok
     assert namespace["best"]["dc_ss"] <= 1.0
+    # with the +-3.95 m3/h valve the worst DC reaches 1 at V_max (the page says about 1.27 m3)
+    V_max = namespace["V_max"]
+    assert 1.2 < V_max < 1.35
+    study = {**namespace["pg"], "manipulated": [{"name": "qw", "allowed_change": 3.95}]}
+    res = crbridge.run_study(_with_V(study, V_max))
+    G = np.linalg.solve(res.P_scaled.to_numpy(), res.Pd_scaled.to_numpy())
+    assert np.linalg.svd(G, compute_uv=False)[0] == pytest.approx(1.0, abs=1e-6)
     assert namespace["spec"].stats.misses >= 5
+
+
+def _with_V(study: dict, V: float) -> dict:
+    return {**study, "adapter_options": {"parameters": {"V": V}}}
 
 
 def test_tradeoff_figure(namespace: dict) -> None:
@@ -86,6 +97,14 @@ def test_tradeoff_figure(namespace: dict) -> None:
     assert len(ax2.get_lines()[0].get_ydata()) == 23
     assert np.all(np.diff(ax2.get_lines()[0].get_ydata()) > 0)  # conversion grows with volume
     assert max(line.get_ydata()) < 1.0
+    tight = ax.get_lines()[1]
+    assert len(tight.get_xdata()) == 23
+    crossing = np.asarray(tight.get_xdata())[np.asarray(tight.get_ydata()) > 1.0]
+    assert crossing.size > 0
+    assert (
+        crossing.min() > namespace["V_max"] > np.asarray(tight.get_xdata())[~(tight.get_ydata() > 1.0)].max()
+    )
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["qw +-5.325 m3/h", "qw +-3.95 m3/h"]
     png = namespace["_folder"] / "pg_cstr_tradeoff.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert png.stat().st_size > 10_000
