@@ -77,6 +77,17 @@ def exit_code_for(exc: BaseException) -> int:
     return EXIT_INTERNAL
 
 
+def one_line(message: str) -> str:
+    """A multi-line error message (several problems in one file) as one line, problems joined by " | "."""
+    lines = [ln.strip() for ln in message.strip().splitlines() if ln.strip()]
+    if len(lines) <= 1:
+        return lines[0] if lines else ""
+    head, rest = lines[0], lines[1:]
+    if head.endswith(":"):
+        return f"{head} " + " | ".join(rest)
+    return " | ".join(lines)
+
+
 class _Parser(argparse.ArgumentParser):
     """argparse parser whose errors are one line and exit with code 2."""
 
@@ -450,8 +461,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CrbridgeError as exc:
         if args.debug:
             traceback.print_exc()
-        first = str(exc).strip()
-        sys.stderr.write(f"crbridge: error: {first}\n")
+        sys.stderr.write(f"crbridge: error: {one_line(str(exc))}\n")
         return exit_code_for(exc)
     except Exception as exc:  # a bug: say so in one line, traceback with --debug
         if args.debug:

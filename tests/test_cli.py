@@ -121,6 +121,17 @@ def test_validate_check_model_finds_misspelt_variables(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["model_checked"] is True
 
 
+def test_several_problems_are_still_one_line(tmp_path, capsys):
+    p = tmp_path / "bad.toml"
+    text = SLOW_STUDY.replace("allowed_change = 2.0", "allowed_change = -2.0") + "\n[analysis]\nw_mni = 1\n"
+    p.write_text(text)
+    assert cli.main(["validate", str(p)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert "line 11: manipulated[1].allowed_change" in err
+    assert " | line 24: analysis.w_mni: unknown key (did you mean 'w_min'?)" in err
+
+
 def test_usage_errors_exit_2(capsys):
     with pytest.raises(SystemExit) as info:
         cli.main(["run"])
