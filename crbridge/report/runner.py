@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from crbridge.errors import StudyFileError, ValidationError
+from crbridge.errors import StudyFileError, StudyStateError, ValidationError
 from crbridge.report.analysis import Analysis, analyse
 
 __all__ = [
@@ -581,7 +581,7 @@ def demo(
     note = "PG CSTR FMU (FMI 2.0, Model Exchange), built from the project's C sources"
     if not use_python:
         try:
-            resolve_model_ref(data["model"], log)
+            resolve_model_ref(data["model"])  # build (or find) it now; run_study_file reports the path
         except FMUError as exc:
             log(f"cannot build the PG CSTR FMU ({exc}); running the Python PG CSTR model instead")
             use_python = True
@@ -594,7 +594,11 @@ def demo(
     (out / "study.toml").write_text(_demo_text(data, use_python), encoding="utf-8")
     study = parse_study(data, file=out / "study.toml", text=DEMO_STUDY)
     log(f"crbridge demo: {note}")
-    outcome = run_study_file(study, out=out, progress=progress, log=log)
+    try:
+        outcome = run_study_file(study, out=out, progress=progress, log=log)
+    except StudyStateError:  # an old demo directory (e.g. from before the FMU was rebuilt): start afresh
+        log(f"the study directory {out / 'study'} is from another version of the demo; starting afresh")
+        outcome = run_study_file(study, out=out, progress=progress, log=log, fresh=True)
     return outcome, note
 
 
