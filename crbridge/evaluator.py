@@ -45,6 +45,7 @@ model's state), ``cached``.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import importlib.util
 import itertools
@@ -62,7 +63,16 @@ import numpy as np
 import pandas as pd
 
 from crbridge.adapter import ReopenSpec, Session
-from crbridge.errors import ConvergenceError, SingularGainError, ValidationError
+from crbridge.errors import (
+    AdapterError,
+    CapabilityError,
+    ConvergenceError,
+    CrbridgeError,
+    SimulatorCrashedError,
+    SimulatorTimeoutError,
+    SingularGainError,
+    ValidationError,
+)
 from crbridge.study import Study
 
 __all__ = [
@@ -188,6 +198,143 @@ def _clean_design(design: Any, where: str = "design") -> dict[str, float]:
     return out
 
 
+def _portable(exc: BaseException) -> BaseException:
+    """``exc`` if it pickles, else an :class:`AdapterError` with its text (to cross a pipe)."""
+    import pickle
+
+    try:
+        pickle.dumps(exc)
+    except Exception:
+        msg = f"{type(exc).__name__} in the evaluation worker: {exc}"
+        return AdapterError(msg)
+    return exc
+
+
+def _evaluation_worker_main(conn: Any, config: EvaluatorConfig) -> None:  # pragma: no cover - child
+    """Serve ``compute`` / ``rewind`` / ``reset`` on one in-process evaluator until told to stop."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    try:
+        ev = Evaluator.from_config(dataclasses.replace(config, isolate=False), cache=False)
+        conn.send(("ok", None))
+    except BaseException as exc:
+        conn.send(("err", _portable(exc)))
+        return
+    while True:
+        try:
+            method, args = conn.recv()
+        except (EOFError, OSError):
+            break
+        if method == "stop":
+            break
+        try:
+            if method == "compute":
+                result: Any = ev._compute(*args)
+            elif method == "rewind":
+                result = ev.rewind()
+            else:
+                result = ev.reset()
+            conn.send(("ok", result))
+        except BaseException as exc:
+            ev.reset()
+            conn.send(("err", _portable(exc)))
+    ev.close()
+    conn.close()
+
+
+class _EvaluationWorker:
+    """A worker process running a whole in-process evaluator (``isolate="evaluation"``).
+
+    One pipe round trip per design instead of one per simulator call; ``timeout`` bounds a whole
+    evaluation. A crash or a timeout kills the worker and raises SimulatorCrashedError /
+    SimulatorTimeoutError; the next call starts a fresh worker.
+    """
+
+    def __init__(self, config: EvaluatorConfig, timeout: float, open_timeout: float = 120.0) -> None:
+        import multiprocessing as mp
+
+        self.config = config
+        self.timeout = timeout
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        self.proc = ctx.Process(
+            target=_evaluation_worker_main, args=(child, config), daemon=True, name="crbridge-evaluator"
+        )
+        self.proc.start()
+        child.close()
+        self.conn = parent
+        self._receive("open", open_timeout, {})
+
+    @property
+    def alive(self) -> bool:
+        return self.conn is not None and self.proc.is_alive()
+
+    def _fail(self, method: str, design: Mapping[str, float], timeout: float | None) -> CrbridgeError:
+        where = f"{method!r} of design {dict(design)} on {self.config.study.get('model')!r}"
+        err: CrbridgeError
+        if timeout is not None:
+            msg = f"evaluation {where} did not finish within {timeout:g} s; the worker was killed"
+            err = SimulatorTimeoutError(msg, call=method, timeout=timeout, inputs=dict(design))
+        else:
+            self.proc.join(timeout=5)
+            code = self.proc.exitcode
+            if code is not None and code < 0:
+                import signal
+
+                try:
+                    how = f"killed by {signal.Signals(-code).name}"
+                except ValueError:
+                    how = f"killed by signal {-code}"
+            else:
+                how = f"exit code {code}"
+            msg = f"simulator crashed during {where}: the evaluation worker died ({how})"
+            err = SimulatorCrashedError(msg, call=method, exitcode=code, inputs=dict(design))
+        self.kill()
+        return err
+
+    def _receive(self, method: str, timeout: float, design: Mapping[str, float]) -> Any:
+        deadline = time.monotonic() + timeout
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise self._fail(method, design, timeout)
+            try:
+                if self.conn.poll(min(remaining, 0.5)):
+                    status, payload = self.conn.recv()
+                    break
+            except (EOFError, OSError):
+                raise self._fail(method, design, None) from None
+            if not self.proc.is_alive() and not self.conn.poll(0):
+                raise self._fail(method, design, None)
+        if status == "err":
+            raise payload
+        return payload
+
+    def call(self, method: str, design: Mapping[str, float] | None = None) -> Any:
+        args = () if design is None else (dict(design),)
+        try:
+            self.conn.send((method, args))
+        except (OSError, BrokenPipeError):
+            raise self._fail(method, design or {}, None) from None
+        return self._receive(method, self.timeout, design or {})
+
+    def kill(self) -> None:
+        conn, self.conn = self.conn, None
+        if conn is not None:
+            conn.close()
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.proc.join(timeout=10)
+
+    def close(self) -> None:
+        if self.conn is not None:
+            with contextlib.suppress(OSError):
+                self.conn.send(("stop", ()))
+            self.proc.join(timeout=5)
+        self.kill()
+
+
 @dataclass(frozen=True)
 class EvaluatorConfig:
     """Everything needed to build an :class:`Evaluator` in another process (picklable).
@@ -201,15 +348,16 @@ class EvaluatorConfig:
     w
         Frequency grid for ``w_saturation`` (rad per model time unit).
     isolate
-        Run the session in an isolated worker process (``None``: on for FMUs).
+        ``False``, ``"session"`` or ``"evaluation"`` (see :class:`Evaluator`); ``True`` means
+        ``"session"``, ``None`` ``"session"`` for FMUs and ``False`` otherwise.
     call_timeout
-        Seconds per simulator call when isolated.
+        Seconds per simulator call (``"session"``) or per evaluation (``"evaluation"``).
     """
 
     study: Mapping[str, Any]
     report: tuple[str, ...] = ()
     w: tuple[float, ...] = tuple(np.logspace(-4, 2, 121).tolist())
-    isolate: bool | None = None
+    isolate: bool | str | None = None
     call_timeout: float = 120.0
 
     def key(self) -> str:
@@ -249,11 +397,15 @@ class Evaluator:
         Frequencies for ``w_saturation`` in rad per model time unit (default ``1e-4 .. 1e2``,
         121 points, logarithmic).
     isolate
-        Run the simulator in a separate worker process with a per-call timeout, so a crash or hang
-        costs one design, not the loop (:class:`crbridge.isolation.IsolatedSession`). ``None``
-        (default): on for FMUs, off otherwise.
+        Run the simulator in a separate worker process, so a crash or hang costs one design, not
+        the loop. ``"session"`` (or ``True``): the session lives in a worker
+        (:class:`crbridge.isolation.IsolatedSession`) and every simulator call crosses a pipe with
+        a per-call timeout. ``"evaluation"``: the whole evaluation (study and metrics) runs in one
+        worker process, one pipe round trip per design and a timeout per evaluation (cheaper for
+        fast models; the session is then not reachable from this process). ``False``: in this
+        process. ``None`` (default): ``"session"`` for FMUs, ``False`` otherwise.
     call_timeout
-        Seconds allowed per simulator call when isolated.
+        Seconds allowed per simulator call (``"session"``) or per evaluation (``"evaluation"``).
     cache
         Return repeated designs from a cache keyed by design, study and model hash.
 
@@ -282,7 +434,7 @@ class Evaluator:
         *,
         report: Sequence[str] = (),
         w: Sequence[float] | np.ndarray | None = None,
-        isolate: bool | None = None,
+        isolate: bool | str | None = None,
         call_timeout: float = 120.0,
         cache: bool = True,
     ) -> None:
@@ -310,7 +462,18 @@ class Evaluator:
         self._cache: dict[str, dict[str, Any]] = {}
         self.stats = _Stats()
         self.adapter_name = self._adapter_name()
-        self.isolate = (self.adapter_name == "fmu") if isolate is None else bool(isolate)
+        if isolate is None:
+            isolate = "session" if self.adapter_name == "fmu" else False
+        if isolate is True:
+            isolate = "session"
+        if isolate not in (False, "session", "evaluation"):
+            msg = f"isolate must be False, True, 'session' or 'evaluation', got {isolate!r}"
+            raise ValidationError(msg, key="isolate", value=isolate, expected="False/'session'/'evaluation'")
+        #: ``False``, ``"session"`` or ``"evaluation"``
+        self.isolation: str | bool = isolate
+        #: whether the simulator runs in another process
+        self.isolate = isolate is not False
+        self._worker: _EvaluationWorker | None = None
         self._pinned = {
             s.name for s in (*self.study.manipulated, *self.study.disturbances) if s.nominal is not None
         }
@@ -372,7 +535,7 @@ class Evaluator:
             study=self.study.to_dict(),
             report=self.report,
             w=tuple(float(x) for x in self.w),
-            isolate=self.isolate,
+            isolate=self.isolation,
             call_timeout=self.call_timeout,
         )
 
@@ -392,8 +555,11 @@ class Evaluator:
     @property
     def session(self) -> Session:
         """The warm session (opened on first use)."""
+        if self.isolation == "evaluation":
+            msg = "with isolate='evaluation' the session lives in the evaluation worker process"
+            raise CapabilityError(msg, capability="session")
         if self._session is None:
-            if self.isolate:
+            if self.isolation == "session":
                 from crbridge.isolation import IsolatedSession
 
                 spec = ReopenSpec(
@@ -412,6 +578,10 @@ class Evaluator:
         """Put the session back in the state it had when freshly opened (a snapshot restored, or
         the model opened again when the adapter has no snapshots). :func:`sweep` rewinds at the
         start of every chunk, so results never depend on how designs are split among workers."""
+        if self._worker is not None:
+            if self._worker.alive:
+                self._worker.call("rewind")
+            return
         if self._session is None:
             return
         if self._fresh is None:
@@ -425,6 +595,11 @@ class Evaluator:
 
     def reset(self) -> None:
         """Close the session; the next evaluation starts from a freshly opened model."""
+        if self._worker is not None and self._worker.alive:
+            try:
+                self._worker.call("reset")
+            except CrbridgeError:
+                self._worker.kill()
         session, self._session, self._fresh = self._session, None, None
         self._warm = False
         if session is not None:
@@ -432,7 +607,10 @@ class Evaluator:
                 session.close()
 
     def close(self) -> None:
-        """Release the simulator session (idempotent)."""
+        """Release the simulator session and any worker process (idempotent)."""
+        worker, self._worker = self._worker, None
+        if worker is not None:
+            worker.close()
         self.reset()
 
     def __enter__(self) -> Evaluator:
@@ -530,6 +708,16 @@ class Evaluator:
     def _compute(self, design: dict[str, float]) -> dict[str, Any]:
         """Evaluate one design on the warm session; retry once from the fresh state when the warm
         start converged to a state outside the model's declared bounds (a non-physical root)."""
+        if self.isolation == "evaluation":
+            if self._worker is None or not self._worker.alive:
+                self._worker = _EvaluationWorker(
+                    dataclasses.replace(self.config(), isolate=False), self.call_timeout
+                )
+            t0 = time.perf_counter()
+            metrics = dict(self._worker.call("compute", design))
+            metrics["seconds"] = time.perf_counter() - t0  # with the round trip; CPU is the worker's
+            self.stats.evaluations["model"] += int(metrics.get("model_evaluations", 0))
+            return metrics
         from crbridge.perturb import run_study
 
         t0, c0 = time.perf_counter(), time.process_time()

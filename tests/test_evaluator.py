@@ -453,7 +453,8 @@ def test_failing_design_is_recorded_and_the_sweep_goes_on() -> None:
 
 
 @pytest.mark.slow
-def test_faulty_model_crash_hang_and_raise_are_isolated() -> None:
+@pytest.mark.parametrize("isolate", ["session", "evaluation"])
+def test_faulty_model_crash_hang_and_raise_are_isolated(isolate: str) -> None:
     from faulty_models import CRASH_AT, HANG_AT, NAN_AT, RAISE_AT
 
     study = {
@@ -464,11 +465,13 @@ def test_faulty_model_crash_hang_and_raise_are_isolated() -> None:
         "disturbances": [{"name": "d", "allowed_change": 1.0}],
         "controlled": ["y"],
     }
-    ev = Evaluator(study, isolate=True, call_timeout=4.0)
+    ev = Evaluator(study, isolate=isolate, call_timeout=4.0)
+    assert ev.isolate is True
     values = [1.0, CRASH_AT, 2.0, HANG_AT, 3.0, RAISE_AT, NAN_AT, 4.0]
     out = sweep(ev, {"u": values}, chunk_size=8)
     err = dict(zip(out["u"], out["error"], strict=True))
     assert err[CRASH_AT].startswith("SimulatorCrashedError")
+    assert "SIGABRT" in err[CRASH_AT] or isolate == "session"
     assert err[HANG_AT].startswith("SimulatorTimeoutError")
     assert err[RAISE_AT].startswith("ModelError")
     assert "blew up" in err[RAISE_AT]
@@ -605,3 +608,19 @@ def test_fmu_path_matches_the_python_adapter(pg_cstr_fmu2: Path) -> None:
     assert a.loc[2, "conversion"] > a.loc[1, "conversion"] > a.loc[0, "conversion"]
     assert list(a["dynamics"]) == list(b["dynamics"]) == ["state_space"] * 4
     fmu.close()
+    # the whole evaluation in one worker process, and the FMU in this process: the same numbers
+    whole = Evaluator(
+        pg_study(str(pg_cstr_fmu2), "fmu"), report=["conversion", "T_out"], isolate="evaluation"
+    )
+    with pytest.raises(crbridge.CrbridgeError, match="evaluation worker"):
+        _ = whole.session
+    c = sweep(whole, designs)
+    whole.close()
+    local = Evaluator(pg_study(str(pg_cstr_fmu2), "fmu"), report=["conversion", "T_out"], isolate=False)
+    d = sweep(local, designs)
+    local.close()
+    cols = _metric_columns(a)
+    pd.testing.assert_frame_equal(a[cols], c[cols], check_exact=True)
+    pd.testing.assert_frame_equal(a[cols], d[cols], check_exact=True)
+    with pytest.raises(ValidationError, match="isolate"):
+        Evaluator(pg_study(), isolate="thread")
