@@ -122,7 +122,10 @@ def normalised(values: np.ndarray) -> np.ndarray:
     overflow and underflow for gains like 1e300 or 1e-300.
     """
     scale = np.max(np.abs(values), axis=(-2, -1), keepdims=True)
-    return values / np.where(scale > 0, scale, 1.0)
+    safe = np.where(scale > 0, scale, 1.0)
+    if np.iscomplexobj(values):  # parts apart: complex division by a denormal scale overflows inside
+        return values.real / safe + 1j * (values.imag / safe)
+    return values / safe
 
 
 def _check_finite(values: np.ndarray, name: str, outputs: list[str], inputs: list[str], w: Any) -> None:
@@ -282,7 +285,7 @@ def check_invertible(
         raise NonSquareError(msg, matrix=name, shape=values.shape[-2:])
     sv = np.linalg.svd(normalised(values), compute_uv=False)
     smax, smin = sv[:, 0], sv[:, -1]
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # smin denormal: cond = inf
         cond = np.where(smin > 0, smax / np.where(smin > 0, smin, 1.0), np.inf)
     singular = (smax == 0) | (smin <= smax * n * np.finfo(float).eps)
     shape = (values.shape[-2], n)
@@ -308,7 +311,26 @@ def inverse_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_L
     """Inverse of each matrix of a square stack after :func:`check_invertible`."""
     check_invertible(values, plant, cond_limit)
     scale = np.max(np.abs(values), axis=(-2, -1), keepdims=True)
-    return np.linalg.inv(values / scale) / scale
+    return _in_range(_divide(np.linalg.inv(normalised(values)), scale), plant, "the inverse of")
+
+
+def _divide(x: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``x / scale`` for a real positive scale, overflow left to :func:`_in_range`."""
+    with np.errstate(over="ignore"):
+        if np.iscomplexobj(x):
+            return x.real / scale + 1j * (x.imag / scale)
+        return x / scale
+
+
+def _in_range(x: np.ndarray, plant: Plant, what: str) -> np.ndarray:
+    """Refuse a result that overflowed (gains ~1e-308 next to O(1) disturbance gains)."""
+    if not np.all(np.isfinite(x)):
+        msg = (
+            f"{what} {plant.name} exceeds the floating-point range (its gains are ~"
+            f"{float(np.max(np.abs(plant.values))):.3g}); scale the plant (allowed changes, units)"
+        )
+        raise AnalysisError(msg, matrix=plant.name)
+    return x
 
 
 def solve_checked(
@@ -317,7 +339,7 @@ def solve_checked(
     """``A^-1 B`` on stacks ``(nw, n, n)``, ``(nw, n, m)`` after :func:`check_invertible`."""
     check_invertible(A, plant, cond_limit, what)
     scale = np.max(np.abs(A), axis=(-2, -1), keepdims=True)
-    return np.linalg.solve(A / scale, B / scale)
+    return _in_range(_divide(np.linalg.solve(normalised(A), B), scale), plant, "A^-1 B with A =")
 
 
 def pinv_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_LIMIT) -> np.ndarray:
@@ -327,7 +349,7 @@ def pinv_checked(values: np.ndarray, plant: Plant, cond_limit: float = COND_LIMI
     k_min = min(values.shape[1:])
     shape = values.shape[1:]
     rank_def = (smax == 0) | (smin <= smax * max(shape) * np.finfo(float).eps)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         cond = np.where(smin > 0, smax / np.where(smin > 0, smin, 1.0), np.inf)
     if rank_def.any():
         k = int(np.argmax(rank_def))

@@ -110,11 +110,11 @@ def _cancelling_inputs(
 
 def _norm(u: np.ndarray, norm: float | str, axis: int) -> np.ndarray:
     if norm in (2, 2.0, "2"):
-        return (
-            np.sqrt(np.sum(u.real**2 + u.imag**2, axis=axis))
-            if np.iscomplexobj(u)
-            else np.linalg.norm(u, axis=axis)
-        )
+        # scaled by the largest |u_k| so that squares neither overflow (|u| ~ 1e200) nor underflow
+        mag = np.abs(u)
+        top = np.max(mag, axis=axis, keepdims=True)
+        safe = np.where(top > 0, top, 1.0)
+        return np.squeeze(top, axis=axis) * np.sqrt(np.sum((mag / safe) ** 2, axis=axis))
     if norm in (np.inf, "inf"):
         return np.max(np.abs(u), axis=axis)
     msg = f"norm must be 2 or inf, got {norm!r}"

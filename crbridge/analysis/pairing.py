@@ -79,7 +79,8 @@ def niederlinski(P: Any, pairing: Any = None, *, cond_limit: float = COND_LIMIT)
     Returns
     -------
     float
-        The index (dimensionless).
+        The index (dimensionless); ``+-inf`` (sign exact) when ``|NI|`` exceeds the floating-point
+        range because the paired gains are tiny next to the others.
 
     Raises
     ------
@@ -97,7 +98,14 @@ def niederlinski(P: Any, pairing: Any = None, *, cond_limit: float = COND_LIMIT)
         zero = [f"{outputs[i]}-{inputs[perm[i]]}" for i in np.flatnonzero(diag == 0)]
         msg = f"pairing {zero} uses a zero steady-state gain; the Niederlinski index is undefined"
         raise AnalysisError(msg, matrix="P", pairing=zero)
-    return float(np.linalg.det(Kt) / np.prod(diag))
+    det = float(np.linalg.det(Kt))
+    prod = float(np.prod(diag))
+    if prod != 0.0 and abs(det) <= abs(prod) * np.finfo(float).max:
+        return det / prod
+    # the paired gains are so small next to the others that their product underflows: logarithms
+    sign = float(np.sign(det) * np.prod(np.sign(diag)))
+    with np.errstate(over="ignore"):  # |NI| beyond 1.8e308 is reported as +-inf (the sign is exact)
+        return sign * float(np.exp(np.log(abs(det)) - np.sum(np.log(np.abs(diag)))))
 
 
 def recommend_pairing(
@@ -153,7 +161,7 @@ def recommend_pairing(
     k_p = K[rows, perms]
     det = float(np.linalg.det(K))
     prod = np.prod(k_p, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # |NI| > 1.8e308: +-inf
         ni = np.where(prod != 0, _parity(perms) * det / np.where(prod != 0, prod, 1.0), np.nan)
     total = np.sum(np.abs(lam0))
     rn_ss = total - np.sum(np.abs(lam_p), axis=1) + np.sum(np.abs(lam_p - 1.0), axis=1)

@@ -135,7 +135,21 @@ def _one_imc(element: Any, lam: float | None, tau_cl: float | None, loop: str) -
     if tau_i <= 0:
         msg = f"loop {loop or 'model'}: a pure gain (tau = theta = 0) has no PI tuning; use integral control"
         raise ValidationError(msg, key="tau", value=tau)
-    return PITuning(tau_i / (kp * lam), tau_i, _action(kp), kp, tau, theta, lam, "imc", approx, loop)
+    kc = _controller_gain(tau_i, kp * lam, loop, "Kc = tau_i / (Kp lambda)", lam)
+    return PITuning(kc, tau_i, _action(kp), kp, tau, theta, lam, "imc", approx, loop)
+
+
+def _controller_gain(num: float, den: float, loop: str, formula: str, lam: float) -> float:
+    """``num / den`` as a finite float, else a ValidationError (Kp and lambda so extreme that Kc
+    underflows to 0 in the denominator or overflows)."""
+    kc = num / den if den != 0.0 else math.inf
+    if not math.isfinite(kc):
+        msg = (
+            f"loop {loop or 'model'}: the controller gain {formula} = {num:g} / {den:g} is outside the "
+            "floating-point range; check the process gain and lambda (scale the plant)"
+        )
+        raise ValidationError(msg, key="lam", value=lam)
+    return float(kc)
 
 
 def _one_simc(element: Any, tau_c: float | None, loop: str) -> PITuning:
@@ -150,7 +164,7 @@ def _one_simc(element: Any, tau_c: float | None, loop: str) -> PITuning:
     if tau <= 0:
         msg = f"loop {loop or 'model'}: SIMC-PI needs a lag (tau > 0); got tau = {tau:g}"
         raise ValidationError(msg, key="tau", value=tau)
-    kc = tau / (kp * (tc + theta))
+    kc = _controller_gain(tau, kp * (tc + theta), loop, "Kc = tau / (Kp (tau_c + theta))", tc)
     tau_i = min(tau, 4.0 * (tc + theta))
     return PITuning(kc, tau_i, _action(kp), kp, tau, theta, tc, "simc", approx, loop)
 

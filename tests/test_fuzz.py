@@ -1,0 +1,266 @@
+"""Fuzzing (issue 9): random and degenerate input gets a documented crbridge error, nothing else.
+
+Hypothesis drives the study-file loader (random TOML-ish tables built from the real keys, random
+text) and the analyser (``rga``, ``drga``, ``rga_number``, ``disturbance_cost``, ``dc_map``,
+``niederlinski``, ``recommend_pairing``, ``condition_number``, ``imc_pi``) with random and
+degenerate matrices: zeros, rank-deficient, huge and tiny scales, NaN, inf. Only
+:class:`~crbridge.errors.CrbridgeError` subclasses may come out -- never a ``LinAlgError``,
+``ZeroDivisionError``, ``KeyError`` or a ``RuntimeWarning`` (pytest runs with
+``filterwarnings = error``, so a warning fails the example). A result that does come back must be
+finite where the measure is finite by definition.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import crbridge
+from crbridge.errors import CrbridgeError
+
+FUZZ = settings(
+    max_examples=200,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+    derandomize=True,  # the same examples on every run: a failure is reproducible in CI
+)
+
+
+def _only_crbridge_errors(call: Callable[[], Any]) -> Any:
+    """Run ``call``; a crbridge error is an accepted answer (returned), anything else fails."""
+    try:
+        return call()
+    except CrbridgeError as exc:
+        err = exc
+    assert str(err), "a crbridge error must say what went wrong"
+    return err
+
+
+# --- matrices --------------------------------------------------------------------------------------
+SPECIAL = [0.0, -0.0, 1.0, -1.0, 1e-300, -1e-300, 1e300, -1e300, 1e-12, 1e12, math.nan, math.inf, -math.inf]
+entries = st.one_of(
+    st.floats(min_value=-1e3, max_value=1e3, allow_nan=False),
+    st.sampled_from(SPECIAL),
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+)
+
+
+@st.composite
+def matrices(draw: st.DrawFn, square: bool = False, max_n: int = 4) -> np.ndarray:
+    """Random and degenerate gain matrices, mostly 1..4 square, sometimes not."""
+    n = draw(st.integers(1, max_n))
+    m = n if square or draw(st.booleans()) else draw(st.integers(1, max_n))
+    kind = draw(st.sampled_from(["random", "zeros", "rank1", "scaled", "diag", "one_bad", "near_singular"]))
+    if kind == "zeros":
+        return np.zeros((n, m))
+    if kind == "rank1":
+        a = np.array(draw(st.lists(entries, min_size=n, max_size=n)), dtype=float)
+        b = np.array(draw(st.lists(entries, min_size=m, max_size=m)), dtype=float)
+        with np.errstate(all="ignore"):
+            return np.outer(a, b)
+    base = np.array(
+        draw(st.lists(st.floats(-10, 10, allow_nan=False), min_size=n * m, max_size=n * m)), dtype=float
+    ).reshape(n, m)
+    if kind == "scaled":
+        return base * draw(st.sampled_from([1e-300, 1e-150, 1e-20, 1e20, 1e150, 1e300]))
+    if kind == "diag":
+        k = min(n, m)
+        out = np.zeros((n, m))
+        out[range(k), range(k)] = draw(st.lists(st.sampled_from(SPECIAL), min_size=k, max_size=k))
+        return out
+    if kind == "one_bad":
+        base[draw(st.integers(0, n - 1)), draw(st.integers(0, m - 1))] = draw(st.sampled_from(SPECIAL))
+        return base
+    if kind == "near_singular" and n == m and n > 1:
+        base[-1] = base[0] * (1 + draw(st.sampled_from([0.0, 1e-17, 1e-14, 1e-9])))
+        return base
+    return np.array(draw(st.lists(entries, min_size=n * m, max_size=n * m)), dtype=float).reshape(n, m)
+
+
+frequencies = st.one_of(
+    st.just(np.array([0.0, 0.1, 1.0])),
+    st.lists(st.floats(0.0, 1e3, allow_nan=False), min_size=1, max_size=4).map(np.array),
+    st.lists(st.sampled_from([0.0, 1e-300, 1e300, -1.0, math.nan, math.inf]), min_size=1, max_size=3).map(
+        np.array
+    ),
+)
+
+
+def _finite_result(result: Any) -> None:
+    """A returned measure must hold finite numbers (a singular plant is an error, not inf/NaN)."""
+    values = getattr(result, "values", result)
+    if isinstance(values, np.ndarray | float | complex | int) and np.size(values):
+        assert np.all(np.isfinite(values)), f"non-finite result {values!r} returned without an error"
+
+
+@FUZZ
+@given(P=matrices())
+def test_rga_condition_number_and_rga_number(P: np.ndarray) -> None:
+    out = _only_crbridge_errors(lambda: crbridge.rga(P))
+    if not isinstance(out, CrbridgeError):
+        _finite_result(np.asarray(out))
+        if P.shape[0] == P.shape[1]:
+            np.testing.assert_allclose(np.asarray(out).sum(axis=0), 1.0, atol=1e-6)  # columns sum to 1
+    _only_crbridge_errors(lambda: crbridge.rga(P, pseudo_inverse=True))
+    cn = _only_crbridge_errors(lambda: crbridge.condition_number(P))
+    if not isinstance(cn, CrbridgeError):
+        assert float(np.real(cn)) >= 1.0 or not np.isfinite(cn)
+    _only_crbridge_errors(lambda: crbridge.rga_number(P))
+
+
+@FUZZ
+@given(P=matrices(square=True), w=frequencies)
+def test_drga_on_a_response_stack(P: np.ndarray, w: np.ndarray) -> None:
+    with np.errstate(all="ignore"):  # building the input may overflow; the analyser must cope
+        stack = np.stack([P.astype(complex) * (1 + 1j * k) for k in range(len(w))])
+    _only_crbridge_errors(lambda: crbridge.drga(stack, w))
+
+
+@FUZZ
+@given(P=matrices(square=True), Pd=matrices(max_n=3), data=st.data())
+def test_disturbance_cost_and_dc_map(P: np.ndarray, Pd: np.ndarray, data: st.DataObject) -> None:
+    if data.draw(st.booleans()):  # mostly shapes that fit: the interesting numerics
+        Pd = Pd[:1].repeat(P.shape[0], axis=0) if Pd.shape[0] != P.shape[0] else Pd
+    out = _only_crbridge_errors(lambda: crbridge.disturbance_cost(P, Pd))
+    if not isinstance(out, CrbridgeError):
+        _finite_result(np.asarray(getattr(out, "dc", np.zeros(1)), dtype=float))
+    w = data.draw(frequencies)
+    stackP = np.stack([P for _ in w]) if len(w) else P[None]
+    stackPd = np.stack([Pd for _ in w]) if len(w) else Pd[None]
+    _only_crbridge_errors(lambda: crbridge.dc_map(stackP, stackPd, w))
+
+
+@FUZZ
+@given(P=matrices(square=True))
+def test_niederlinski_and_recommend_pairing(P: np.ndarray) -> None:
+    ni = _only_crbridge_errors(lambda: crbridge.niederlinski(P))
+    if not isinstance(ni, CrbridgeError):  # +-inf (documented) when |NI| > 1.8e308, never NaN
+        assert not math.isnan(ni)
+        sign, _ = np.linalg.slogdet(P[:, :] / np.max(np.abs(P)))
+        assert np.sign(ni) == sign * np.prod(np.sign(np.diag(P)))
+    table = _only_crbridge_errors(lambda: crbridge.recommend_pairing(P))
+    if not isinstance(table, CrbridgeError):
+        assert len(table) == math.factorial(P.shape[0])
+
+
+gain_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(SPECIAL))
+
+
+@FUZZ
+@given(
+    k=gain_values,
+    tau=st.one_of(st.just([]), st.lists(st.sampled_from([0.0, 1e-300, 1.0, 5.0, 1e300, -1.0]), max_size=2)),
+    theta=st.sampled_from([0.0, 0.5, 1e-300, 1e300, -1.0, math.nan]),
+    lam=st.one_of(st.none(), st.sampled_from([0.0, -1.0, 1e-300, 1.0, 1e300, math.nan, math.inf])),
+)
+def test_imc_pi_on_degenerate_elements(k: float, tau: list[float], theta: float, lam: float | None) -> None:
+    def tune() -> Any:
+        model = crbridge.TransferMatrix([[{"k": k, "tau": tau, "theta": theta}]], inputs=["u"], outputs=["y"])
+        return crbridge.imc_pi(model, lam=lam)
+
+    out = _only_crbridge_errors(tune)
+    if not isinstance(out, CrbridgeError):
+        row = out if not hasattr(out, "iloc") else out.iloc[0]
+        kc = float(row["Kc"] if hasattr(row, "__getitem__") else row.Kc)
+        assert np.isfinite(kc)
+
+
+# --- the study-file loader --------------------------------------------------------------------------
+KEYS = [
+    "name", "model", "adapter", "adapter_options", "manipulated", "disturbances", "controlled", "parts",
+    "steps", "gains", "holdups", "execution", "analysis", "report", "heuristics", "connections", "plant",
+    "flowsheet", "description", "nominal", "allowed_change", "lower", "upper", "unit", "span", "inputs",
+    "outputs", "K", "tau", "theta", "P", "Pd", "from", "to", "gain", "initial", "method", "isolate",
+    "call_timeout", "w_min", "w_max", "n_w", "directions", "lambda", "pairing", "dir", "figures",
+]  # fmt: skip
+scalars = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**20), 10**20),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.sampled_from(["pg_cstr", "python", "qw", "T_out", "auto", "fd", "HPC.QCH", "nominal", "a.b"]),
+)
+toml_like = st.recursive(
+    scalars,
+    lambda children: st.one_of(
+        st.lists(children, max_size=4),
+        st.dictionaries(st.one_of(st.sampled_from(KEYS), st.text(max_size=6)), children, max_size=5),
+    ),
+    max_leaves=25,
+)
+study_tables = st.dictionaries(st.sampled_from(KEYS), toml_like, max_size=8)
+
+
+@FUZZ
+@given(data=study_tables)
+def test_parse_study_on_random_tables(data: dict[str, Any]) -> None:
+    from crbridge.studyfile import parse_study
+
+    _only_crbridge_errors(lambda: parse_study(data, file="fuzz.toml"))
+
+
+@FUZZ
+@given(data=study_tables)
+def test_study_from_dict_and_model_file_on_random_tables(data: dict[str, Any], tmp_path: Path) -> None:
+    from crbridge.study import Study
+    from crbridge.studyfile import load_model_file
+
+    _only_crbridge_errors(lambda: Study.from_dict(data))
+    path = tmp_path / "plant.json"
+    path.write_text(json.dumps(data, default=str), encoding="utf-8")
+    _only_crbridge_errors(lambda: load_model_file(path))
+
+
+def _mutated_example(text: str, cut: int, junk: str) -> str:
+    cut = cut % (len(text) + 1)
+    return text[:cut] + junk + text[cut:]
+
+
+EXAMPLE = (Path(__file__).resolve().parents[1] / "examples" / "pg_cstr.toml").read_text(encoding="utf-8")
+
+
+@FUZZ
+@given(
+    cut=st.integers(0, 10**6),
+    junk=st.one_of(
+        st.text(max_size=20),
+        st.sampled_from(["[", "]]", "= ", '"', "\n[[manipulated]]\n", "\nname = 3\n", "nan", "\x00", "é"]),
+    ),
+)
+def test_load_study_on_mutated_files(cut: int, junk: str, tmp_path: Path) -> None:
+    from crbridge.studyfile import load_study
+
+    path = tmp_path / "fuzz.toml"
+    path.write_bytes(_mutated_example(EXAMPLE, cut, junk).encode("utf-8", "surrogatepass"))
+    out = _only_crbridge_errors(lambda: load_study(path))
+    if isinstance(out, CrbridgeError):
+        assert str(path) in str(out) or getattr(out, "file", None) == path
+
+
+@pytest.mark.parametrize(
+    "P",
+    [
+        np.zeros((2, 2)),
+        np.ones((2, 2)),
+        np.array([[1.0, 2.0], [2.0, 4.0]]),
+        np.array([[1e-300, 0], [0, 1e300]]),
+    ],
+    ids=["zeros", "ones", "rank-deficient", "extreme-scales"],
+)
+def test_singular_plants_are_named_errors(P: np.ndarray) -> None:
+    """The degenerate cases the property tests rely on: each is a SingularGainError, not a crash."""
+    from crbridge.errors import SingularGainError
+
+    with pytest.raises(SingularGainError):
+        crbridge.rga(P)
+    with pytest.raises(SingularGainError):
+        crbridge.disturbance_cost(P, np.ones((2, 1)))
