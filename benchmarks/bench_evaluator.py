@@ -9,6 +9,8 @@ condition number, conversion):
 * ``fmu isolated``    - the PG CSTR FMU (FMI 2.0 Model Exchange, built with crbridge_fmus.build)
   in an isolated worker process (the Evaluator's default for FMUs: every simulator call crosses a
   pipe);
+* ``fmu eval-isolated`` - the same FMU, the whole evaluation (study + metrics) in one worker process
+  (``isolate="evaluation"``: one pipe round trip per design);
 * ``fmu in-process``  - the same FMU loaded in the evaluating process (``isolate=False``);
 
 each serially (``executor=None``) and with ``ProcessPoolExecutor(2)`` (``spawn`` start method).
@@ -27,11 +29,13 @@ Python model's ``f(x, u)``; for the FMU one ``fmi2SetReal`` + ``fmi2GetDerivativ
 fmpy), ``overhead = worker-seconds / raw`` (worker-seconds = wall time x number of workers).
 Jacobian / directional-derivative calls are not in ``model_evaluations``; the overhead includes them.
 ``ms/eval`` and ``cpu ms/eval`` are the wall and CPU time inside each evaluation (in the process that
-evaluates: the parent when serial, a pool worker otherwise; an isolated FMU's own worker process is
-not in the CPU figure), and ``cpu ovh`` = CPU seconds inside the evaluations / raw. The CPU figures
-do not depend on how loaded the machine is; the wall-clock ones do (the load average is printed).
+evaluates: the parent when serial, a pool worker otherwise, the evaluation worker for
+``isolate="evaluation"``; with ``isolate="session"`` the FMU's own worker process is not in it),
+and ``cpu ovh`` = CPU seconds inside the evaluations / raw. The CPU figures do not depend on how
+loaded the machine is; the wall-clock ones do (the load average is printed).
 
-Run: ``python benchmarks/bench_evaluator.py [--n 1000] [--chunk-size 50] [--routes python,fmu-iso,fmu]``.
+Run: ``python benchmarks/bench_evaluator.py [--n 1000] [--chunk-size 50]
+[--routes python,fmu-iso,fmu-eval,fmu]``.
 """
 
 from __future__ import annotations
@@ -152,7 +156,7 @@ def parallel_capacity(workers: int = 2, n: int = 300_000) -> float:
 
 
 def run_route(
-    study: dict[str, Any], isolate: bool, designs: list[dict[str, float]], workers: int, chunk: int
+    study: dict[str, Any], isolate: bool | str, designs: list[dict[str, float]], workers: int, chunk: int
 ) -> dict[str, Any]:
     ev = Evaluator(study, report=["conversion"], isolate=isolate)
     warm = [{"V": 3.0 + 0.01 * i} for i in range(4 * max(workers, 1))]
@@ -198,7 +202,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="number of designs (distinct V values)")
     ap.add_argument("--chunk-size", type=int, default=50)
-    ap.add_argument("--routes", default="python,fmu-iso,fmu", help="comma list of python, fmu-iso, fmu")
+    ap.add_argument(
+        "--routes", default="python,fmu-iso,fmu-eval,fmu", help="comma list of python, fmu-iso, fmu-eval, fmu"
+    )
     args = ap.parse_args()
     from crbridge_fmus.build import build_fmu
 
@@ -215,10 +221,16 @@ def main() -> None:
     )
     routes = {
         "python": (pg_study("pg_cstr", "python"), False, t_py),
-        "fmu-iso": (pg_study(str(fmu_path), "fmu"), True, t_fmu),
+        "fmu-iso": (pg_study(str(fmu_path), "fmu"), "session", t_fmu),
+        "fmu-eval": (pg_study(str(fmu_path), "fmu"), "evaluation", t_fmu),
         "fmu": (pg_study(str(fmu_path), "fmu"), False, t_fmu),
     }
-    labels = {"python": "python", "fmu-iso": "fmu isolated", "fmu": "fmu in-process"}
+    labels = {
+        "python": "python",
+        "fmu-iso": "fmu isolated",
+        "fmu-eval": "fmu eval-isol.",
+        "fmu": "fmu in-process",
+    }
     header = (
         f"{'route':<16}{'workers':>8}{'wall s':>9}{'eval/s':>9}{'speed-up':>9}{'startup s':>10}"
         f"{'ms/eval':>9}{'cpu ms/eval':>12}{'model ev/design':>16}{'raw s':>9}{'overhead':>10}"
