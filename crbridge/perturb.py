@@ -447,12 +447,24 @@ def _exact_columns(ctx: _Context, sparse_threshold: int) -> tuple[list[ColumnDia
 
 # --- driving ------------------------------------------------------------------------------------------
 class _Progress:
-    def __init__(self, enabled: bool, total: int, desc: str) -> None:
-        self.bar = None
-        if enabled:
+    """tqdm bar of the finite-difference runs; created by the first :meth:`expect`, so the exact
+    (Jacobian) path and a finished study loaded from its directory show no bar."""
+
+    def __init__(self, enabled: bool, desc: str) -> None:
+        self.enabled, self.desc = enabled, desc
+        self.bar: Any = None
+
+    def expect(self, n: int) -> None:
+        """Announce ``n`` more runs (adds to the total)."""
+        if not self.enabled or n <= 0:
+            return
+        if self.bar is None:
             from tqdm.auto import tqdm
 
-            self.bar = tqdm(total=total, desc=desc, unit="run", leave=False)
+            self.bar = tqdm(total=n, desc=self.desc, unit="run", leave=False)
+        else:
+            self.bar.total += n
+            self.bar.refresh()
 
     def update(self) -> None:
         if self.bar is not None:
@@ -476,6 +488,7 @@ def _fd_columns(
     names = [i.name for i in ctx.inputs]
     nominal = np.array([i.nominal for i in ctx.inputs])
     columns = [_Column(i.name, control_steps(i, ctx.y0, ctx.floor, study.steps)) for i in ctx.inputs]
+    progress.expect(2 * len(columns))  # a + and a - step per input (retries grow the total)
     n_runs = [0]
 
     def record(out: RunOutcome) -> None:
@@ -716,9 +729,7 @@ def run_study(
         session = _open_model(study.model, study.adapter, study.adapter_options, study.execution)
     assert session is not None
     extra_sessions: list[Session] = []
-    bar = _Progress(
-        bool(progress), 2 * (len(study.inputs) + sum(len(p.inputs) for p in study.parts)), study.name
-    )
+    bar = _Progress(bool(progress), study.name)
     try:
         specs = [(s, "mv") for s in study.manipulated] + [(s, "dv") for s in study.disturbances]
         ctx = _prepare(session, "", specs, study.controlled, study.steps, study.gains.timeout)
