@@ -1,0 +1,419 @@
+"""Fault injection (issue 9): a study or a sweep survives whatever the simulator does.
+
+Every scenario poisons one input value of a real model -- the Python model
+``faulty_models:Faulty`` (``os.abort``, an endless sleep, an exception, NaN) and the fault FMU
+``faulty`` compiled from ``fmus/model_faulty.c`` (a real SIGSEGV, a busy endless loop, an FMI error
+status, NaN) -- or uses a model that does not converge (``perturb_models`` "fragile"). For each,
+the study (run isolated, ``execution.isolate = true``) or the sweep completes; every healthy run is
+kept (in the study directory's run log and in the result); the failing run is reported with its
+input value and its cause; no run is lost.
+
+The figures of docs/reliability.md (scenarios, runs survived, runs lost) are measured here
+(:func:`test_reliability_page_states_the_measured_figures`).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from faulty_models import CRASH_AT, HANG_AT, NAN_AT, RAISE_AT
+
+from crbridge.evaluator import sweep
+from crbridge.perturb import run_study
+from crbridge.studydir import LOG
+
+ROOT = Path(__file__).resolve().parents[1]
+CALL_TIMEOUT = 3.0  # s: a hang costs this much
+FAULTY = "faulty_models:Faulty"
+
+# the FMU's poisoned values are the same as the Python model's (fmus/specs.py, faulty)
+FMU_POISON = {"crash": 13.0, "hang": 17.0, "error": 19.0, "nan": 23.0}
+PY_POISON = {"crash": CRASH_AT, "hang": HANG_AT, "error": RAISE_AT, "nan": NAN_AT}
+
+#: what the failed run's recorded message must say, per fault
+CAUSE = {
+    ("python", "crash"): r"SimulatorCrashedError: .*killed by SIGABRT.*'u': 13\.0",
+    ("python", "hang"): rf"SimulatorTimeoutError: .*'solve'.*did not return within {CALL_TIMEOUT:g} s",
+    ("python", "error"): r"ModelError: .*blew up on purpose",
+    ("python", "nan"): r"(?i)ModelError: .*(nan|non-finite)",
+    ("fmu", "crash"): r"SimulatorCrashedError: .*killed by SIGSEGV.*'u': 13\.0",
+    ("fmu", "hang"): rf"SimulatorTimeoutError: .*'solve'.*did not return within {CALL_TIMEOUT:g} s",
+    ("fmu", "error"): r"FMUError: FMI call fmi[23]\w+ returned status Error.*error_at",
+    ("fmu", "nan"): r"ModelError: .*non-finite outputs \['y'\]",
+}
+#: a fault that kills the worker makes the isolated session start a new one
+RESTARTS = {"crash": 1, "hang": 1, "error": 0, "nan": 0}
+
+
+@dataclass
+class Figures:
+    """What one scenario measured (summed for the reliability page)."""
+
+    runs: int = 0  # runs (solves) the engine started
+    failed: int = 0  # runs recorded as failed, with their input value and cause
+    logged: int = 0  # runs found in the durable log / rows returned
+    lost: int = 0  # started but neither kept nor reported
+    restarts: int = 0
+    failures: list[tuple[str, float, str]] = field(default_factory=list)  # (input, value, message)
+
+
+@pytest.fixture(scope="module")
+def extract_dir(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return str(tmp_path_factory.mktemp("faults-extract"))
+
+
+def _log(directory: Path) -> list[dict[str, Any]]:
+    lines = (directory / LOG).read_text(encoding="utf-8").splitlines()
+    return [json.loads(line) for line in lines if line.strip()]
+
+
+def _study(model: str, adapter: str, nominal: float, options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """y = 2 u + d (gain [2, 1]); the first + / - step of u is +-1, so u* +- 1 hits a poisoned value."""
+    return {
+        "name": "faulty",
+        "model": model,
+        "adapter": adapter,
+        "adapter_options": options or {},
+        "manipulated": [{"name": "u", "nominal": nominal, "allowed_change": 100.0}],
+        "disturbances": [{"name": "d", "allowed_change": 1.0}],
+        "controlled": ["y"],
+        "gains": {"method": "fd"},
+        "execution": {"isolate": True, "call_timeout": CALL_TIMEOUT},
+    }
+
+
+def _nominal(fault: str, poison: float) -> float:
+    # the + run hits the poison, except for "error", where the - run does (19 - 1 would hang at 17)
+    return poison + 1.0 if fault == "error" else poison - 1.0
+
+
+def _run_isolated_study(study: dict[str, Any], directory: Path) -> tuple[Any, Figures]:
+    result = run_study(study, study_dir=directory)
+    log = _log(directory)
+    runs = int(result.provenance["runs"])
+    fig = Figures(runs=runs, logged=len(log), restarts=int(result.provenance["worker_restarts"]))
+    fig.failures = [(r["input"], r["value"], r["message"]) for r in log if not r["converged"]]
+    fig.failed = len(fig.failures)
+    keys = [e["key"] for e in log]
+    fig.lost = runs - len(set(keys))
+    assert len(keys) == len(set(keys)), "a run was logged twice"
+    return result, fig
+
+
+# --- studies on the faulty Python model and the fault FMU ------------------------------------------
+STUDY_CASES = [
+    *[("python", 0, "", fault) for fault in ("crash", "hang", "error", "nan")],
+    *[("fmu", 2, "me", fault) for fault in ("crash", "hang", "error", "nan")],
+    *[("fmu", 3, "cs", fault) for fault in ("crash", "hang", "error", "nan")],
+]
+_MEASURED: dict[str, Figures] = {}
+
+
+def _case_id(case: tuple[str, int, str, str]) -> str:
+    kind, version, iface, fault = case
+    return f"{kind}-{fault}" if kind == "python" else f"fmu{version}-{iface}-{fault}"
+
+
+@pytest.fixture(scope="module")
+def run_case(
+    build_project_fmu: Callable[[str, int], Path], extract_dir: str, tmp_path_factory: pytest.TempPathFactory
+) -> Callable[[tuple[str, int, str, str]], tuple[Any, Figures]]:
+    """Run one study scenario once per module (the figures test reuses the results)."""
+    done: dict[str, tuple[Any, Figures]] = {}
+
+    def run(case: tuple[str, int, str, str]) -> tuple[Any, Figures]:
+        name = _case_id(case)
+        if name not in done:
+            kind, version, iface, fault = case
+            if kind == "python":
+                study = _study(FAULTY, "python", _nominal(fault, PY_POISON[fault]))
+            else:
+                fmu = build_project_fmu("faulty", version)
+                opts = {"interface": iface, "extract_dir": extract_dir}
+                study = _study(str(fmu), "fmu", _nominal(fault, FMU_POISON[fault]), opts)
+            done[name] = _run_isolated_study(study, tmp_path_factory.mktemp(name))
+            _MEASURED[name] = done[name][1]
+        return done[name]
+
+    return run
+
+
+@pytest.mark.parametrize("case", STUDY_CASES, ids=[_case_id(c) for c in STUDY_CASES])
+def test_study_survives_the_fault_and_reports_the_run(case: tuple[str, int, str, str], run_case: Any) -> None:
+    kind, _version, iface, fault = case
+    poison = (PY_POISON if kind == "python" else FMU_POISON)[fault]
+    result, fig = run_case(case)
+    # the study completed with the exact gains (y = 2 u + d), every column from healthy runs;
+    # Co-Simulation steady states are line-outs (settled to lineout_floor 1e-6 on a 0.01 step)
+    assert [c.status for c in result.columns] == ["ok", "ok"]
+    rtol = 1e-4 if iface == "cs" else 1e-6
+    np.testing.assert_allclose(result.gains().to_numpy(), [[2.0, 1.0]], rtol=rtol)
+    assert result.failures == []
+    assert result.provenance["isolated"] is True
+    # exactly one run failed: the poisoned one, with its input value and its cause
+    assert fig.failed == 1
+    (inp, value, message) = fig.failures[0]
+    assert (inp, value) == ("u", poison)
+    assert re.search(CAUSE[(kind, fault)], message), message
+    # ... and the result says so too: the first attempt of u failed at that value, the retry passed
+    first, retry = result.columns[0].attempts[:2]
+    assert first["ok"] is False
+    assert poison in first["values"]
+    assert re.search(CAUSE[(kind, fault)], first["message"])
+    assert retry["ok"] is True
+    # nothing lost: every run the engine started is in the durable log, once
+    assert fig.logged == fig.runs
+    assert fig.lost == 0
+    assert fig.restarts == RESTARTS[fault]
+
+
+def test_fmu_adapter_name_is_kept_in_provenance(run_case: Any) -> None:
+    result, _ = run_case(("fmu", 2, "me", "nan"))
+    assert result.provenance["adapter"] == "fmu"
+    assert result.provenance["options"]["execution"] == {"isolate": True, "call_timeout": CALL_TIMEOUT}
+
+
+def test_non_convergence_fails_one_column_and_keeps_the_others(tmp_path: Path) -> None:
+    """'fragile': no convergence for u1 > 1.005 (retried smaller) nor for any u2 != 2 (column fails)."""
+    import perturb_models as pm
+
+    study = pm.study("fragile", execution={"isolate": True, "call_timeout": CALL_TIMEOUT})
+    result, fig = _run_isolated_study(study, tmp_path / "fragile")
+    _MEASURED["toy-non-convergence"] = fig
+    status = {c.input: c.status for c in result.columns}
+    assert status == {"u1": "ok", "u2": "failed", "d1": "ok"}
+    K = pm.linear_gain()
+    gains = result.gains()
+    np.testing.assert_allclose(gains["u1"], K[:, 0], rtol=1e-9)
+    np.testing.assert_allclose(gains["d1"], K[:, 2], rtol=1e-9)
+    (failure,) = result.failures
+    assert failure["input"] == "u2"
+    tried = [v for _, v, _ in (f for f in fig.failures if f[0] == "u2")]
+    assert failure["values"] == tried  # every value tried is reported ...
+    assert len(tried) == 2 * (1 + study_max_retries())
+    assert "did not converge" in failure["message"]  # ... with the cause
+    assert all("did not converge" in m for _, _, m in fig.failures)
+    u1_failed = [v for i, v, _ in fig.failures if i == "u1"]
+    assert u1_failed == [pytest.approx(1.01)]  # the first + step of u1, then retried smaller
+    assert fig.logged == fig.runs
+    assert fig.lost == 0
+
+
+def study_max_retries() -> int:
+    from crbridge.study import StepOptions
+
+    return StepOptions().max_retries
+
+
+# --- sweeps ----------------------------------------------------------------------------------------
+DESIGN_U = [1.0, 13.0, 2.0, 17.0, 3.0, 19.0, 4.0, 23.0, 5.0]
+
+
+def _sweep_study(model: str, adapter: str, options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The design sets u; the study perturbs d (y = 2 u + d: gain 1, y* = 2 u)."""
+    return {
+        "name": "faulty-sweep",
+        "model": model,
+        "adapter": adapter,
+        "adapter_options": options or {},
+        "manipulated": [{"name": "d", "allowed_change": 1.0}],
+        "controlled": ["y"],
+        "gains": {"method": "fd"},
+    }
+
+
+def _check_sweep(frame: Any, kind: str, name: str) -> None:
+    poison = PY_POISON if kind == "python" else FMU_POISON
+    by_value = {v: k for k, v in poison.items()}
+    assert list(frame["u"]) == DESIGN_U  # one row per design, in order: none lost
+    failed = 0
+    for _, row in frame.iterrows():
+        fault = by_value.get(row["u"])
+        if fault is None:  # healthy designs are all kept, with correct metrics
+            assert row["error"] == ""
+            assert row["y"] == pytest.approx(2.0 * row["u"], rel=1e-9)
+            assert row["condition_number"] == pytest.approx(1.0)
+        else:  # the failing design is reported with its input value (the row) and the cause
+            failed += 1
+            assert re.search(CAUSE[(kind, fault)].replace("'solve'", "'\\w+'"), row["error"]), row["error"]
+            assert np.isnan(row["condition_number"])
+    _MEASURED[name] = Figures(
+        runs=len(DESIGN_U), failed=failed, logged=len(frame), lost=len(DESIGN_U) - len(frame)
+    )
+    assert failed == 4
+
+
+@pytest.mark.slow
+def test_sweep_of_the_python_model_survives_every_fault() -> None:
+    frame = sweep(
+        _sweep_study(FAULTY, "python"),
+        [{"u": u} for u in DESIGN_U],
+        isolate=True,
+        call_timeout=CALL_TIMEOUT,
+        report=["y"],
+    )
+    _check_sweep(frame, "python", "sweep-python")
+
+
+@pytest.mark.slow
+def test_sweep_of_the_fault_fmu_is_isolated_by_default(
+    build_project_fmu: Callable[[str, int], Path], extract_dir: str
+) -> None:
+    from crbridge.evaluator import Evaluator
+
+    fmu = build_project_fmu("faulty", 2)
+    ev = Evaluator(
+        _sweep_study(str(fmu), "fmu", {"interface": "me", "extract_dir": extract_dir}),
+        call_timeout=CALL_TIMEOUT,
+        report=["y"],
+    )
+    assert ev.isolate is True  # default on for FMUs
+    try:
+        frame = sweep(ev, [{"u": u} for u in DESIGN_U])
+    finally:
+        ev.close()
+    _check_sweep(frame, "fmu", "sweep-fmu2")
+
+
+def test_sweep_with_a_design_that_does_not_converge() -> None:
+    study = {
+        "name": "fragile-sweep",
+        "model": "fragile",
+        "adapter": "perturb_models:ToyAdapter",
+        "manipulated": [{"name": "d1", "allowed_change": 0.5}],
+        "controlled": ["y1"],
+        "gains": {"method": "fd"},
+    }
+    frame = sweep(study, [{"u1": 1.0}, {"u1": 2.0}, {"u1": 0.9}], report=["y1"])
+    assert list(frame["u1"]) == [1.0, 2.0, 0.9]
+    assert list(frame["error"] == "") == [True, False, True]
+    assert re.search(r"ConvergenceError: the nominal point did not converge", frame["error"][1])
+    assert "u1" in frame["error"][1] or frame["u1"][1] == 2.0  # the row carries the design values
+    _MEASURED["sweep-toy-non-convergence"] = Figures(runs=3, failed=1, logged=len(frame))
+
+
+# --- the figures of docs/reliability.md ---------------------------------------------------------------
+def measured_figures() -> dict[str, int]:
+    """Totals over the scenarios measured in this module (see docs/reliability.md)."""
+    studies = {k: f for k, f in _MEASURED.items() if not k.startswith("sweep")}
+    sweeps = {k: f for k, f in _MEASURED.items() if k.startswith("sweep")}
+    return {
+        "study scenarios": len(studies),
+        "study runs": sum(f.runs for f in studies.values()),
+        "study runs failed and reported": sum(f.failed for f in studies.values()),
+        "study runs kept": sum(f.logged - f.failed for f in studies.values()),
+        "study runs lost": sum(f.lost for f in studies.values()),
+        "sweep scenarios": len(sweeps),
+        "sweep designs": sum(f.runs for f in sweeps.values()),
+        "sweep designs failed and reported": sum(f.failed for f in sweeps.values()),
+        "sweep designs kept": sum(f.logged - f.failed for f in sweeps.values()),
+        "sweep designs lost": sum(f.lost for f in sweeps.values()),
+    }
+
+
+def _page_figures() -> dict[str, int]:
+    text = (ROOT / "docs" / "reliability.md").read_text(encoding="utf-8")
+    rows = re.findall(r"^\|\s*([a-z][a-z ]+?)\s*\|\s*(\d+)\s*\|\s*$", text, flags=re.MULTILINE)
+    return {k: int(v) for k, v in rows}
+
+
+def test_reliability_page_states_the_measured_figures(run_case: Any, request: pytest.FixtureRequest) -> None:
+    for case in STUDY_CASES:
+        run_case(case)
+    if "toy-non-convergence" not in _MEASURED:
+        test_non_convergence_fails_one_column_and_keeps_the_others(request.getfixturevalue("tmp_path"))
+    if "sweep-python" not in _MEASURED:
+        test_sweep_of_the_python_model_survives_every_fault()
+    if "sweep-fmu2" not in _MEASURED:
+        test_sweep_of_the_fault_fmu_is_isolated_by_default(
+            request.getfixturevalue("build_project_fmu"), request.getfixturevalue("extract_dir")
+        )
+    if "sweep-toy-non-convergence" not in _MEASURED:
+        test_sweep_with_a_design_that_does_not_converge()
+    if "sweep-sigkill-resume" not in _MEASURED:
+        test_sweep_killed_with_sigkill_resumes_without_loss(
+            request.getfixturevalue("tmp_path"), request.getfixturevalue("monkeypatch")
+        )
+    figures = measured_figures()
+    print("measured figures:", json.dumps(figures))
+    assert figures["study runs lost"] == 0
+    assert figures["sweep designs lost"] == 0
+    assert _page_figures() == figures
+
+
+# --- nothing lost: a sweep killed with SIGKILL resumes from its store ---------------------------------
+KILL_STUDY: dict[str, Any] = {
+    "name": "toy-sweep",
+    "model": "linear",
+    "adapter": "perturb_models:ToyAdapter",
+    "manipulated": [{"name": "u1", "allowed_change": 1.0}],
+    "controlled": ["y1"],
+    "gains": {"method": "fd"},
+}
+KILL_DESIGNS = [{"u2": 1.0 + 0.25 * k} for k in range(12)]
+SWEEP_RUNNER = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from crbridge.evaluator import sweep
+from test_faults import KILL_DESIGNS, KILL_STUDY
+sweep(KILL_STUDY, KILL_DESIGNS, store=sys.argv[1], chunk_size=1, report=["y1"])
+"""
+
+
+def _store_keys(path: Path) -> list[str]:
+    if not path.exists():
+        return []
+    text = path.read_text(encoding="utf-8")
+    return [json.loads(line)["key"] for line in text.splitlines(keepends=True) if line.endswith("\n")]
+
+
+def test_sweep_killed_with_sigkill_resumes_without_loss(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    store = tmp_path / "sweep.jsonl"
+    script = tmp_path / "runner.py"
+    script.write_text(SWEEP_RUNNER, encoding="utf-8")
+    env = {**os.environ, "TOY_SLEEP": "0.05"}
+    proc = subprocess.Popen([sys.executable, str(script), str(store)], env=env)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_store_keys(store)) < 3:
+            assert proc.poll() is None, "the sweep finished before it could be killed"
+            assert time.monotonic() < deadline, "the sweep wrote nothing"
+            time.sleep(0.01)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    done = _store_keys(store)
+    assert 3 <= len(done) < len(KILL_DESIGNS)
+    # resume in this process: only the missing designs are computed (3 solves each: nominal, +, -)
+    counter = tmp_path / "count"
+    monkeypatch.setenv("TOY_COUNT_FILE", str(counter))
+    resumed = sweep(KILL_STUDY, KILL_DESIGNS, store=store, chunk_size=1, report=["y1"])
+    n_solves = len(counter.read_text(encoding="utf-8").splitlines())
+    assert n_solves == 3 * (len(KILL_DESIGNS) - len(done))
+    keys = _store_keys(store)
+    assert len(keys) == len(set(keys)) == len(KILL_DESIGNS)  # none missing, none repeated
+    assert keys[: len(done)] == done
+    assert list(resumed["cached"]) == [True] * len(done) + [False] * (len(KILL_DESIGNS) - len(done))
+    monkeypatch.delenv("TOY_COUNT_FILE")
+    reference = sweep(KILL_STUDY, KILL_DESIGNS, chunk_size=1, report=["y1"])
+    columns = ["u2", "y1", "condition_number", "rga_number", "niederlinski", "pairing", "error"]
+    assert resumed[columns].equals(reference[columns])
+    _MEASURED["sweep-sigkill-resume"] = Figures(
+        runs=len(KILL_DESIGNS), failed=0, logged=len(keys), lost=len(KILL_DESIGNS) - len(set(keys))
+    )
