@@ -334,6 +334,11 @@ class _EvaluationWorker:
             self.proc.join(timeout=5)
         self.kill()
 
+    def __del__(self) -> None:  # pragma: no cover - best effort when an evaluator is not closed
+        with contextlib.suppress(Exception):
+            if self.conn is not None and self.proc.pid != os.getpid():
+                self.kill()
+
 
 @dataclass(frozen=True)
 class EvaluatorConfig:
@@ -580,7 +585,10 @@ class Evaluator:
         start of every chunk, so results never depend on how designs are split among workers."""
         if self._worker is not None:
             if self._worker.alive:
-                self._worker.call("rewind")
+                try:
+                    self._worker.call("rewind")
+                except CrbridgeError:  # a worker that cannot rewind: the next design starts a new one
+                    self._worker.kill()
             return
         if self._session is None:
             return
