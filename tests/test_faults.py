@@ -8,8 +8,10 @@ the study (run isolated, ``execution.isolate = true``) or the sweep completes; e
 kept (in the study directory's run log and in the result); the failing run is reported with its
 input value and its cause; no run is lost.
 
-The figures of docs/reliability.md (scenarios, runs survived, runs lost) are measured here
-(:func:`test_reliability_page_states_the_measured_figures`).
+The figures of docs/reliability.md (scenarios, runs survived, runs lost) are measured here: each
+scenario test checks its own counts against :data:`EXPECTED` (and that it lost nothing), and
+:func:`test_reliability_page_states_the_measured_figures` checks the page against their totals, so
+the figures hold whichever worker (pytest-xdist) runs which test.
 """
 
 from __future__ import annotations
@@ -113,12 +115,32 @@ STUDY_CASES = [
     *[("fmu", 2, "me", fault) for fault in ("crash", "hang", "error", "nan")],
     *[("fmu", 3, "cs", fault) for fault in ("crash", "hang", "error", "nan")],
 ]
-_MEASURED: dict[str, Figures] = {}
 
 
 def _case_id(case: tuple[str, int, str, str]) -> str:
     kind, version, iface, fault = case
     return f"{kind}-{fault}" if kind == "python" else f"fmu{version}-{iface}-{fault}"
+
+
+DESIGN_U = [1.0, 13.0, 2.0, 17.0, 3.0, 19.0, 4.0, 23.0, 5.0]  # designs of the fault sweeps
+
+#: (runs, failed runs) each scenario measures. Every scenario test checks its own measurement
+#: against this table (step control is deterministic); the page's figures are its totals.
+EXPECTED: dict[str, tuple[int, int]] = {
+    **{_case_id(c): (6, 1) for c in STUDY_CASES},  # u: 2 runs (one poisoned) + 2 retried; d: 2
+    "toy-non-convergence": (14, 9),  # u1: 4 runs, 1 fails; u2: 8 runs, all fail; d1: 2 runs
+    "sweep-python": (len(DESIGN_U), 4),
+    "sweep-fmu2": (len(DESIGN_U), 4),
+    "sweep-toy-non-convergence": (3, 1),
+    "sweep-sigkill-resume": (12, 0),
+}
+
+
+def _record(name: str, fig: Figures) -> None:
+    """Check one scenario's measurement: nothing lost, every run logged, the expected counts."""
+    assert fig.lost == 0, f"{name}: {fig.lost} run(s) lost"
+    assert fig.logged == fig.runs, f"{name}: {fig.runs} runs started, {fig.logged} kept or reported"
+    assert (fig.runs, fig.failed) == EXPECTED[name]
 
 
 @pytest.fixture(scope="module")
@@ -139,7 +161,6 @@ def run_case(
                 opts = {"interface": iface, "extract_dir": extract_dir}
                 study = _study(str(fmu), "fmu", _nominal(fault, FMU_POISON[fault]), opts)
             done[name] = _run_isolated_study(study, tmp_path_factory.mktemp(name))
-            _MEASURED[name] = done[name][1]
         return done[name]
 
     return run
@@ -172,6 +193,7 @@ def test_study_survives_the_fault_and_reports_the_run(case: tuple[str, int, str,
     assert fig.logged == fig.runs
     assert fig.lost == 0
     assert fig.restarts == RESTARTS[fault]
+    _record(_case_id(case), fig)
 
 
 def test_fmu_adapter_name_is_kept_in_provenance(run_case: Any) -> None:
@@ -186,7 +208,7 @@ def test_non_convergence_fails_one_column_and_keeps_the_others(tmp_path: Path) -
 
     study = pm.study("fragile", execution={"isolate": True, "call_timeout": CALL_TIMEOUT})
     result, fig = _run_isolated_study(study, tmp_path / "fragile")
-    _MEASURED["toy-non-convergence"] = fig
+    _record("toy-non-convergence", fig)
     status = {c.input: c.status for c in result.columns}
     assert status == {"u1": "ok", "u2": "failed", "d1": "ok"}
     K = pm.linear_gain()
@@ -213,7 +235,6 @@ def study_max_retries() -> int:
 
 
 # --- sweeps ----------------------------------------------------------------------------------------
-DESIGN_U = [1.0, 13.0, 2.0, 17.0, 3.0, 19.0, 4.0, 23.0, 5.0]
 
 
 def _sweep_study(model: str, adapter: str, options: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -244,10 +265,9 @@ def _check_sweep(frame: Any, kind: str, name: str) -> None:
             failed += 1
             assert re.search(CAUSE[(kind, fault)].replace("'solve'", "'\\w+'"), row["error"]), row["error"]
             assert np.isnan(row["condition_number"])
-    _MEASURED[name] = Figures(
-        runs=len(DESIGN_U), failed=failed, logged=len(frame), lost=len(DESIGN_U) - len(frame)
+    _record(
+        name, Figures(runs=len(DESIGN_U), failed=failed, logged=len(frame), lost=len(DESIGN_U) - len(frame))
     )
-    assert failed == 4
 
 
 @pytest.mark.slow
@@ -296,25 +316,26 @@ def test_sweep_with_a_design_that_does_not_converge() -> None:
     assert list(frame["error"] == "") == [True, False, True]
     assert re.search(r"ConvergenceError: the nominal point did not converge", frame["error"][1])
     assert "u1" in frame["error"][1] or frame["u1"][1] == 2.0  # the row carries the design values
-    _MEASURED["sweep-toy-non-convergence"] = Figures(runs=3, failed=1, logged=len(frame))
+    _record("sweep-toy-non-convergence", Figures(runs=3, failed=1, logged=len(frame)))
 
 
 # --- the figures of docs/reliability.md ---------------------------------------------------------------
-def measured_figures() -> dict[str, int]:
-    """Totals over the scenarios measured in this module (see docs/reliability.md)."""
-    studies = {k: f for k, f in _MEASURED.items() if not k.startswith("sweep")}
-    sweeps = {k: f for k, f in _MEASURED.items() if k.startswith("sweep")}
+def page_figures_from(expected: dict[str, tuple[int, int]]) -> dict[str, int]:
+    """Totals over the scenarios (runs, failed runs); kept = runs - failed, lost = 0 (each scenario
+    test asserts that it lost nothing and logged every run)."""
+    studies = [v for k, v in expected.items() if not k.startswith("sweep")]
+    sweeps = [v for k, v in expected.items() if k.startswith("sweep")]
     return {
         "study scenarios": len(studies),
-        "study runs": sum(f.runs for f in studies.values()),
-        "study runs failed and reported": sum(f.failed for f in studies.values()),
-        "study runs kept": sum(f.logged - f.failed for f in studies.values()),
-        "study runs lost": sum(f.lost for f in studies.values()),
+        "study runs": sum(r for r, _ in studies),
+        "study runs failed and reported": sum(f for _, f in studies),
+        "study runs kept": sum(r - f for r, f in studies),
+        "study runs lost": 0,
         "sweep scenarios": len(sweeps),
-        "sweep designs": sum(f.runs for f in sweeps.values()),
-        "sweep designs failed and reported": sum(f.failed for f in sweeps.values()),
-        "sweep designs kept": sum(f.logged - f.failed for f in sweeps.values()),
-        "sweep designs lost": sum(f.lost for f in sweeps.values()),
+        "sweep designs": sum(r for r, _ in sweeps),
+        "sweep designs failed and reported": sum(f for _, f in sweeps),
+        "sweep designs kept": sum(r - f for r, f in sweeps),
+        "sweep designs lost": 0,
     }
 
 
@@ -324,28 +345,13 @@ def _page_figures() -> dict[str, int]:
     return {k: int(v) for k, v in rows}
 
 
-def test_reliability_page_states_the_measured_figures(run_case: Any, request: pytest.FixtureRequest) -> None:
-    for case in STUDY_CASES:
-        run_case(case)
-    if "toy-non-convergence" not in _MEASURED:
-        test_non_convergence_fails_one_column_and_keeps_the_others(request.getfixturevalue("tmp_path"))
-    if "sweep-python" not in _MEASURED:
-        test_sweep_of_the_python_model_survives_every_fault()
-    if "sweep-fmu2" not in _MEASURED:
-        test_sweep_of_the_fault_fmu_is_isolated_by_default(
-            request.getfixturevalue("build_project_fmu"), request.getfixturevalue("extract_dir")
-        )
-    if "sweep-toy-non-convergence" not in _MEASURED:
-        test_sweep_with_a_design_that_does_not_converge()
-    if "sweep-sigkill-resume" not in _MEASURED:
-        test_sweep_killed_with_sigkill_resumes_without_loss(
-            request.getfixturevalue("tmp_path"), request.getfixturevalue("monkeypatch")
-        )
-    figures = measured_figures()
-    print("measured figures:", json.dumps(figures))
-    assert figures["study runs lost"] == 0
-    assert figures["sweep designs lost"] == 0
-    assert _page_figures() == figures
+def test_reliability_page_states_the_measured_figures() -> None:
+    # every scenario in EXPECTED is a test of this module that checks its measurement against it
+    module = Path(__file__).read_text(encoding="utf-8")
+    for name in EXPECTED:
+        if name not in {_case_id(c) for c in STUDY_CASES}:
+            assert f'"{name}"' in module.split("EXPECTED: dict", 1)[1].split("def _record", 1)[1], name
+    assert _page_figures() == page_figures_from(EXPECTED)
 
 
 # --- nothing lost: a sweep killed with SIGKILL resumes from its store ---------------------------------
@@ -414,6 +420,5 @@ def test_sweep_killed_with_sigkill_resumes_without_loss(
     reference = sweep(KILL_STUDY, KILL_DESIGNS, chunk_size=1, report=["y1"])
     columns = ["u2", "y1", "condition_number", "rga_number", "niederlinski", "pairing", "error"]
     assert resumed[columns].equals(reference[columns])
-    _MEASURED["sweep-sigkill-resume"] = Figures(
-        runs=len(KILL_DESIGNS), failed=0, logged=len(keys), lost=len(KILL_DESIGNS) - len(set(keys))
-    )
+    fig = Figures(runs=len(KILL_DESIGNS), failed=0, logged=len(keys), lost=len(KILL_DESIGNS) - len(set(keys)))
+    _record("sweep-sigkill-resume", fig)
