@@ -40,6 +40,7 @@ from crbridge.errors import (
     PluginError,
     SimulatorCrashedError,
     SimulatorTimeoutError,
+    ValidationError,
 )
 
 __all__ = [
@@ -314,17 +315,40 @@ class RunTask:
     outputs: tuple[str, ...]
     timeout: float | None = None
     context: str = ""
+    isolate: bool = False  # open the session in an isolated process of its own (a crash spares the worker)
+    call_timeout: float = 60.0  # seconds per simulator call of that isolated session
+
+
+def _open_for_task(task: RunTask) -> Session:
+    if task.isolate:
+        import multiprocessing as mp
+
+        from crbridge.isolation import IsolatedSession
+
+        if mp.current_process().daemon:
+            msg = (
+                "execution.isolate needs to start a process from the executor's worker, but the worker "
+                f"process {mp.current_process().name!r} is daemonic; on Dask set the configuration "
+                "'distributed.worker.daemon: false', or run without isolate"
+            )
+            raise ValidationError(msg, key="execution.isolate", value=True, expected="non-daemonic workers")
+        return IsolatedSession(task.spec, call_timeout=task.call_timeout)
+    return open_from_spec(task.spec)
 
 
 def execute_run(task: RunTask) -> RunOutcome:
-    """Worker entry point: open (or reuse) the session for ``task.spec`` and perform the run."""
-    cache_key = (task.key, threading.get_ident())
+    """Worker entry point: open (or reuse) the session for ``task.spec`` and perform the run.
+
+    With ``task.isolate`` the worker holds the model in an :class:`~crbridge.isolation.IsolatedSession`
+    (a process of its own), so a simulator crash or hang fails this run and the worker lives on.
+    """
+    cache_key = (f"{task.key}|isolated" if task.isolate else task.key, threading.get_ident())
     with _CACHE_LOCK:
         session = _WORKER_SESSIONS.get(cache_key)
         if session is not None:
             _WORKER_SESSIONS.move_to_end(cache_key)
     if session is None:
-        session = open_from_spec(task.spec)
+        session = _open_for_task(task)
         evicted = []
         with _CACHE_LOCK:
             _WORKER_SESSIONS[cache_key] = session

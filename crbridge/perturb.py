@@ -534,9 +534,22 @@ def _fd_columns(
         key = spec_key(spec)
         outs_t = tuple(ctx.outputs)
 
+        run = study.execution
+
         def make_task(name: str, value: float) -> RunTask:
             return RunTask(
-                spec, key, ctx.snapshot, tuple(names), nominal, name, value, outs_t, timeout, ctx.label
+                spec,
+                key,
+                ctx.snapshot,
+                tuple(names),
+                nominal,
+                name,
+                value,
+                outs_t,
+                timeout,
+                ctx.label,
+                isolate=run.isolate,
+                call_timeout=run.call_timeout,
             )
 
         drive_executor(columns, executor, make_task, lookup, record)

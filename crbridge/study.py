@@ -318,7 +318,9 @@ class ExecutionOptions(_Strict):
         a segfault, abort or hang of the simulator kills only the worker, the run is recorded as
         failed with its input value and the cause, retried with a smaller step, and the study goes
         on in a fresh worker. Applies to the sessions :func:`crbridge.run_study` opens itself (the
-        study's and the parts' models); a session passed in is used as it is. Default ``False``.
+        study's and the parts' models) and, with an executor, to the session each executor worker
+        opens (Dask workers must then be non-daemonic); a session passed in is used as it is.
+        Default ``False``.
     call_timeout
         Seconds one simulator call may take in the worker before it is killed (``isolate`` only;
         a solve with ``gains.timeout`` gets that timeout + 5 s).

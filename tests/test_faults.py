@@ -17,6 +17,7 @@ the figures hold whichever worker (pytest-xdist) runs which test.
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -128,6 +129,7 @@ DESIGN_U = [1.0, 13.0, 2.0, 17.0, 3.0, 19.0, 4.0, 23.0, 5.0]  # designs of the f
 #: against this table (step control is deterministic); the page's figures are its totals.
 EXPECTED: dict[str, tuple[int, int]] = {
     **{_case_id(c): (6, 1) for c in STUDY_CASES},  # u: 2 runs (one poisoned) + 2 retried; d: 2
+    "fmu2-me-crash-process-pool": (6, 1),
     "toy-non-convergence": (14, 9),  # u1: 4 runs, 1 fails; u2: 8 runs, all fail; d1: 2 runs
     "sweep-python": (len(DESIGN_U), 4),
     "sweep-fmu2": (len(DESIGN_U), 4),
@@ -200,6 +202,33 @@ def test_fmu_adapter_name_is_kept_in_provenance(run_case: Any) -> None:
     result, _ = run_case(("fmu", 2, "me", "nan"))
     assert result.provenance["adapter"] == "fmu"
     assert result.provenance["options"]["execution"] == {"isolate": True, "call_timeout": CALL_TIMEOUT}
+
+
+@pytest.mark.slow
+def test_isolated_runs_on_a_process_pool_survive_a_segfault(
+    build_project_fmu: Callable[[str, int], Path], extract_dir: str, tmp_path: Path
+) -> None:
+    """With an executor, each pool worker holds the model in an isolated process of its own: the
+    segfault at u = 13 kills that process only, the pool worker and the study carry on."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    fmu = build_project_fmu("faulty", 2)
+    study = _study(str(fmu), "fmu", 12.0, {"interface": "me", "extract_dir": extract_dir})
+    with ProcessPoolExecutor(2) as pool:
+        result = run_study(study, executor=pool, study_dir=tmp_path / "pool")
+        pids = {f.result() for f in [pool.submit(os.getpid) for _ in range(4)]}
+    log = _log(tmp_path / "pool")
+    fig = Figures(runs=int(result.provenance["runs"]), logged=len(log))
+    fig.failures = [(r["input"], r["value"], r["message"]) for r in log if not r["converged"]]
+    fig.failed = len(fig.failures)
+    fig.lost = fig.runs - len({r["key"] for r in log})
+    np.testing.assert_allclose(result.gains().to_numpy(), [[2.0, 1.0]], rtol=1e-6)
+    assert result.provenance["executor"] == "ProcessPoolExecutor"
+    ((inp, value, message),) = fig.failures
+    assert (inp, value) == ("u", 13.0)
+    assert re.search(CAUSE[("fmu", "crash")], message), message
+    assert 1 <= len(pids) <= 2  # the pool's workers survived (no BrokenProcessPool)
+    _record("fmu2-me-crash-process-pool", fig)
 
 
 def test_non_convergence_fails_one_column_and_keeps_the_others(tmp_path: Path) -> None:
