@@ -3,7 +3,7 @@
 Sub-commands (docs/cli.md is the reference)::
 
     crbridge run STUDY.toml [--out DIR] [--jobs N | --dask ADDRESS] [--fresh] [--json]
-    crbridge demo [--out DIR] [--python] [--json]
+    crbridge demo [--out DIR] [--model column|pg_cstr] [--python] [--json]
     crbridge analyse MODEL.json|MODEL.toml [--out DIR] [--json]
     crbridge validate STUDY.toml [--json]
     crbridge adapters [--json]
@@ -123,9 +123,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     common(r)
 
-    d = sub.add_parser("demo", help="build the PG CSTR FMU, run the default study, write the report")
+    d = sub.add_parser(
+        "demo", help="build a bundled FMU (default: the distillation column), run its study, write the report"
+    )
     d.add_argument("--out", type=Path, default=Path("crbridge-demo"), help="output directory (crbridge-demo)")
-    d.add_argument("--python", action="store_true", help="use the Python PG CSTR model instead of the FMU")
+    d.add_argument(
+        "--model",
+        choices=("column", "pg_cstr"),
+        default="column",
+        help="column: binary distillation column, LV configuration (default); pg_cstr: the PG reactor",
+    )
+    d.add_argument(
+        "--python", action="store_true", help="use the Python model of the same equations instead of the FMU"
+    )
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
     common(d)
 
@@ -415,11 +425,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """``crbridge demo``: build the PG CSTR FMU, run the default study, write the report."""
+    """``crbridge demo``: build a bundled FMU (default the column), run its study, write the report."""
     from crbridge.report.runner import demo
 
     outcome, note = demo(
         args.out,
+        model=args.model,
         use_python=args.python,
         progress=not args.no_progress and not args.json,
         log=lambda t: _say(args, t),

@@ -8,6 +8,9 @@
   ``perturbation_diagnostics.csv`` (each only when it applies);
 * ``dc_map.png`` (one contour panel per MV, DC = 1 bold), ``drga.png`` (DRGA against frequency),
   ``dynamics.png`` (heuristic vs identified time constants and dead times);
+* with an exact-linearisation comparison (``crbridge demo``): ``heuristic_vs_exact.csv``,
+  ``dc_map_exact.png`` and ``drga_exact.png`` (heuristic and exact side by side) and the exact
+  analysis's own tables in ``exact/``;
 * ``report.html`` (the verdicts in words, every table and every figure embedded as base64 PNG) and
   ``summary.json`` (the same numbers for programs).
 
@@ -81,17 +84,66 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
         if len(a.controlled) == 1:
             cap = "Dynamic RGA of a single loop: lambda = 1 at every frequency, there is nothing to pair"
         figs["drga"] = (cap, fig)
+    if a.exact is not None:
+        from crbridge.report import compare
+
+        e = a.exact
+        if "dc_map" in kinds and a.dc_map and e.dc_map and a.directions_deg is not None and a.dynamic:
+            figs["dc_map_exact"] = (
+                "Disturbance cost per MV with the heuristic dynamics (top) and the exact linearisation of "
+                "the same model (bottom), same contour levels per MV: what the short-cut model misses",
+                compare.plot_dc_map_comparison(a, e),
+            )
+        if "drga" in kinds and a.drga is not None and e.drga is not None and len(a.controlled) > 1:
+            figs["drga_exact"] = (
+                "Dynamic RGA with the heuristic dynamics (solid) and the exact linearisation (dashed); "
+                "symmetric-log axis, linear within +-1",
+                compare.plot_drga_comparison(a, e),
+            )
     if (
         "dynamics" in kinds
         and a.dynamics is not None
         and {"tau_heuristic", "tau_identified"} <= set(a.dynamics)
     ):
         fig = plots.plot_dynamics_comparison(a.dynamics, title=f"{a.name}: heuristic vs identified dynamics")
+        _readable_dynamics(fig, a.dynamics, unit)
         figs["dynamics"] = (
             "Time constants and dead times: heuristic (from holdups) vs identified (steps)",
             fig,
         )
     return figs
+
+
+def _readable_dynamics(fig: Any, table: Any, unit: str) -> None:
+    """Make the heuristic vs identified bar chart readable when the two differ by decades.
+
+    The time-constant panel goes to a log scale when the bars span more than a factor of 10 (else
+    the small bars vanish), and the per-panel legends (which can hide the last bars) become one
+    figure legend above the panels.
+    """
+    import numpy as np
+
+    taus = np.concatenate([table[c].to_numpy(float) for c in ("tau_heuristic", "tau_identified")])
+    taus = taus[np.isfinite(taus) & (taus > 0)]
+    ax_tau, ax_theta = fig.axes[0], fig.axes[1]
+    if taus.size and taus.max() > 10 * taus.min():
+        from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+        ax_tau.set_yscale("log")
+        # bars grow from a round decade below the smallest one, so every bar shows its height
+        ax_tau.set_ylim(10.0 ** np.floor(np.log10(taus.min() * 0.9)), taus.max() * 1.6)
+        ax_tau.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+        ax_tau.yaxis.set_major_formatter(FuncFormatter(lambda v, _pos: f"{v:g}"))
+        ax_tau.yaxis.set_minor_formatter(NullFormatter())
+        ax_tau.set_ylabel(f"tau ({unit}, log scale)")
+    else:
+        ax_tau.set_ylabel(f"tau ({unit})")
+    ax_theta.set_ylabel(f"theta ({unit})")
+    handles, labels = ax_tau.get_legend_handles_labels()
+    for ax in (ax_tau, ax_theta):
+        if ax.get_legend() is not None:
+            ax.get_legend().remove()
+    fig.legend(handles, labels, loc="outside upper right", ncols=len(labels), fontsize=8, frameon=False)
 
 
 def write_report(
@@ -128,6 +180,8 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     paths: dict[str, Path] = {"dir": out}
     paths.update(write_tables(analysis, out))
+    if analysis.exact is not None:  # every table of the exact-linearisation analysis, in exact/
+        paths.update({f"exact_{k}": v for k, v in write_tables(analysis.exact, out / "exact").items()})
     embedded: dict[str, tuple[str, str]] = {}
     try:
         figs = make_figures(analysis, figures)

@@ -34,7 +34,9 @@ class Analysis:
     """The numbers and verdicts of one C&R analysis (everything the report shows).
 
     All gains are scaled by the allowed changes (METHODS.md section 2) unless named ``*_unscaled``.
-    Frequencies in rad per :attr:`time_unit`.
+    Frequencies in rad per :attr:`time_unit`. :attr:`exact` is the analysis of the exact
+    linearisation of the same model when the report compares it with the heuristic dynamics
+    (:func:`crbridge.report.compare.attach_exact`), :attr:`exact_comparison` their key numbers.
     """
 
     name: str
@@ -70,6 +72,8 @@ class Analysis:
     provenance: dict[str, Any] = field(default_factory=dict)
     tuning_caption: str = ""
     controlled: list[str] = field(default_factory=list)
+    exact: Analysis | None = None
+    exact_comparison: pd.DataFrame | None = None
 
     # --- presentation helpers -----------------------------------------------------------------
     def subtitle(self) -> str:
@@ -115,6 +119,8 @@ class Analysis:
             lines += ["", "Uncontrolled outputs (controlled ones held):", text_table(self.uncontrolled)]
         if self.dynamics is not None:
             lines += ["", "Dynamics, heuristic vs identified:", text_table(self.dynamics)]
+        if self.exact_comparison is not None:
+            lines += ["", "Heuristic vs exact linearisation:", text_table(self.exact_comparison)]
         return "\n".join(lines)
 
     def to_dict(self) -> dict[str, Any]:
@@ -151,6 +157,8 @@ class Analysis:
             "w_range": [float(self.w[0]), float(self.w[-1])],
             "ranges": self.ranges,
             "provenance": self.provenance,
+            "exact": None if self.exact is None else self.exact.to_dict(),
+            "exact_comparison": tab(self.exact_comparison),
         }
 
 

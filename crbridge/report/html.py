@@ -128,6 +128,20 @@ def render_html(analysis: Analysis, figures_b64: Mapping[str, tuple[str, str]] |
         parts.append("<h2>Dynamics: heuristic vs identified</h2>")
         parts.append(_table(a.dynamics))
         parts.append(figure("dynamics"))
+    if a.exact is not None:
+        parts.append("<h2>Heuristic vs exact linearisation</h2>")
+        parts.append(
+            "<p>The same model linearised exactly at the nominal point (its Jacobian), analysed the same "
+            "way: where the two pictures differ, the short-cut dynamics miss something.</p>"
+        )
+        parts.append(_table(a.exact_comparison, caption="Key numbers of the two dynamic models"))
+        parts.append(figure("drga_exact"))
+        parts.append(figure("dc_map_exact"))
+        parts += [
+            "<p class='sub'>Verdicts of the exact linearisation on its own:</p><ul class='notes'>",
+            *[f"<li>{esc(v)}</li>" for v in a.exact.verdicts],
+            "</ul>",
+        ]
     parts += [figure(name) for name in list(figs)]  # any other figure
     if a.diagnostics is not None:
         parts.append("<h2>Perturbation diagnostics</h2>")

@@ -25,9 +25,13 @@ import pandas as pd
 
 from crbridge.errors import StudyFileError, StudyStateError, ValidationError
 from crbridge.report.analysis import Analysis, analyse
+from crbridge.report.compare import dynamics_check_sentences
 
 __all__ = [
+    "COLUMN_DEMO_STUDY",
+    "DEMO_STUDIES",
     "DEMO_STUDY",
+    "PG_CSTR_DEMO_STUDY",
     "RunOutcome",
     "analyse_model_file",
     "build_plant",
@@ -38,8 +42,69 @@ __all__ = [
 
 _BUNDLED = {"bundled-fmu:": 2, "bundled-fmu2:": 2, "bundled-fmu3:": 3}
 
-#: The study ``crbridge demo`` runs: the propylene-glycol CSTR FMU (docs/models.md section 1).
-DEMO_STUDY = """\
+#: The default study of ``crbridge demo``: the 20-tray binary distillation column FMU in the LV
+#: configuration (docs/models.md section 3): a real pairing decision, an interacting DRGA, a DC map per
+#: MV, and a dynamics check in which the short-cut column time constant is far too fast.
+COLUMN_DEMO_STUDY = """\
+# crbridge demo: the binary distillation column (LV configuration) as an FMU (docs/models.md section 3)
+name = "Binary column LV (FMU)"
+description = "Reflux L and boilup V hold the product compositions against feed rate and composition changes"
+model = "bundled-fmu:column"           # the project's own 20-tray column FMU, built with gcc on first use
+adapter = "fmu"
+
+[adapter_options]
+interface = "me"                       # Model Exchange: Newton steady state, exact gains (dir. derivatives)
+holdups = "bundled"                    # tray volumes and liquid flows, weir and drum data from FMU variables
+
+[[manipulated]]
+name = "L"                             # reflux, kmol/min, nominally 2.0 (mid-range)
+allowed_change = 2.0
+[[manipulated]]
+name = "V"                             # boilup, kmol/min, nominally 2.5 (mid-range)
+allowed_change = 2.5
+
+[[disturbances]]
+name = "F"                             # feed rate, kmol/min, nominally 1.0, +-20 %
+allowed_change = 0.2
+[[disturbances]]
+name = "zF"                            # feed composition, mole fraction, nominally 0.5, +-0.05
+allowed_change = 0.05
+
+[[controlled]]
+name = "xD_out"                        # distillate composition (mole fraction)
+[[controlled]]
+name = "xB_out"                        # bottoms composition (mole fraction)
+
+[heuristics]
+# dynamics from the holdups (METHODS.md section 5): column tau = sum M_i/L_i + condenser + reboiler,
+# tray hydraulic lags (Francis weir) as dead times of the bottoms, feed-to-top residence time
+identify = true                        # also step the FMU (+-0.1 % of each input), fit FOPDT models
+identify_horizon = 3000.0              # min: ~5 x the column's slow composition mode (~570 min)
+# crbridge demo also analyses the exact linearisation of the same FMU, for comparison;
+# source = "jacobian" here runs that analysis on its own
+
+[heuristics.roles.outputs]             # which rule of METHODS.md section 5 applies to each variable
+xD_out = "distillate"
+xB_out = "bottoms"
+
+[heuristics.roles.inputs]
+L = "reflux"
+V = "boilup"
+F = "feed_flow"
+zF = "feed_composition"
+
+[analysis]
+w_min = 0.0001                         # rad/min: below the slow mode (1/570 rad/min)
+w_max = 1.0                            # rad/min: up to the tray hydraulics
+directions = 181                       # 0, 1, ..., 180 deg: d = [cos phi, sin phi] in scaled F, zF
+closed_loop_tau = 10.0                 # min: desired closed-loop time constant for IMC-PI
+
+[report]
+figures = ["dc_map", "drga", "dynamics"]
+"""
+
+#: ``crbridge demo --model pg_cstr``: the propylene-glycol CSTR FMU (docs/models.md section 1).
+PG_CSTR_DEMO_STUDY = """\
 # crbridge demo: the propylene-glycol CSTR as an FMU (docs/models.md section 1)
 name = "PG CSTR (FMU)"
 description = "Water feed qw controls the reactor temperature against PO feed and feed temperature changes"
@@ -78,6 +143,15 @@ closed_loop_tau = 2.0                  # min: desired closed-loop time constant 
 [report]
 figures = ["dc_map", "drga", "dynamics"]
 """
+
+#: ``crbridge demo --model NAME`` -> (study text, Python model of the same equations, what it is).
+DEMO_STUDIES: dict[str, tuple[str, str, str]] = {
+    "column": (COLUMN_DEMO_STUDY, "column", "binary distillation column (LV)"),
+    "pg_cstr": (PG_CSTR_DEMO_STUDY, "pg_cstr", "PG CSTR"),
+}
+
+#: The study ``crbridge demo`` runs by default (the column).
+DEMO_STUDY = COLUMN_DEMO_STUDY
 
 
 @dataclass
@@ -378,7 +452,13 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
 
 
 # --- identification (heuristic vs identified) --------------------------------------------------------
+#: Identification steps, as a fraction of each input's nominal value, up and down (symmetric): small
+#: enough for a high-purity column (crbridge.identify.identify).
+IDENTIFY_STEP = 1e-3
+
+
 def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) -> tuple[Any, list[str]]:
+    """Step the model itself and compare the fitted FOPDT models with the heuristic ones (METHODS.md 10)."""
     from crbridge.execution import open_session
     from crbridge.identify import compare_dynamics, identify
 
@@ -388,7 +468,11 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
     thetas = [el.theta for row in heuristic.elements for el in row] or [0.0]
     horizon = study.heuristics.identify_horizon or 6.0 * max(taus) + 2.0 * max(thetas)
     nominal = {i.name: i.nominal for i in study.inputs if i.nominal is not None}
-    log(f"identifying dynamics: stepping {len(heuristic.inputs)} inputs over {horizon:.3g} time units")
+    unit = str(getattr(heuristic, "time_unit", "min") or "min")
+    log(
+        f"identifying dynamics: stepping {len(heuristic.inputs)} inputs up and down, "
+        f"{float(horizon):.4g} {unit} each"
+    )
     session = open_session(study.model, study.adapter, study.adapter_options)
     try:
         if nominal:
@@ -397,23 +481,51 @@ def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) ->
             session,
             list(heuristic.inputs),
             list(heuristic.outputs),
-            steps=0.01,
+            steps=IDENTIFY_STEP,
             t_final=float(horizon),
             n_points=121,
+            symmetric=True,
         )
     finally:
         session.close()
     table = compare_dynamics(heuristic, ident)
-    notes = []
-    off = table[table["off"]]
-    if not off.empty:
-        pairs = ", ".join(f"{o}-{i}" for o, i in off.index)
+    spans = sorted({float(v) for v in ident.fits["t_final"]})
+    span = f"{spans[0]:.4g}" + (f"-{spans[-1]:.4g}" if len(spans) > 1 else "")
+    notes = [
+        f"identification: each input stepped by +-{IDENTIFY_STEP:.1%} of its nominal value from the "
+        f"steady state, {span} {unit} simulated per step, FOPDT fitted to the central response "
+        "(y(+du) - y(-du))/2 (METHODS.md section 10)"
+    ]
+    unsettled = [f"{o}-{i}" for (o, i), ok in table["settled"].items() if not ok]
+    if unsettled:
         notes.append(
-            f"heuristic dynamics differ from the identified ones by more than a factor of 2 for {pairs}"
+            f"identified responses not settled within {spans[-1]:.4g} {unit} for {', '.join(unsettled)}: "
+            "their fitted time constants are uncertain; set heuristics.identify_horizon longer"
         )
-    else:
-        notes.append("heuristic dynamics agree with the identified ones within a factor of 2 for every pair")
     return table, notes
+
+
+def _exact_analysis(study: Any, result: Any, notes: list[str]) -> Analysis | None:
+    """The analysis of the exact linearisation of the study's model, or None (with a note)."""
+    if result.jacobian is None:
+        notes.append(
+            "no exact-linearisation comparison: the gains did not come from the model's Jacobian "
+            "(gains.method = 'fd' or an adapter without the 'jacobian' capability)"
+        )
+        return None
+    mvs = [n for n in result.manipulated if _column_ok(result, n)]
+    dvs = [n for n in result.disturbances if _column_ok(result, n)]
+    unit = str(result.provenance.get("time_unit", "min") or "min")
+    P, Pd, _, lin_notes = _linearised_plant(result, mvs, dvs, dict(result.allowed_change), unit)
+    return analyse(
+        P,
+        Pd if dvs else None,
+        study.analysis,
+        name=f"{study.name}, exact linearisation",
+        ranges=study.ranges(),
+        dynamic=True,
+        notes=lin_notes,
+    )
 
 
 # --- entry points ---------------------------------------------------------------------------------
@@ -425,6 +537,7 @@ def run_study_file(
     fresh: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
+    compare_exact: bool = False,
 ) -> RunOutcome:
     """Run a validated :class:`~crbridge.studyfile.StudyFile` and write its report.
 
@@ -442,6 +555,11 @@ def run_study_file(
         Show a progress bar of the perturbed runs.
     log
         Where progress messages go.
+    compare_exact
+        For a model study with heuristic dynamics whose gains came from the Jacobian: also analyse
+        the exact linearisation C (sI - A)^-1 B + D of the same model (METHODS.md section 3) and
+        report it next to the heuristic one (:attr:`Analysis.exact`, the ``*_exact`` figures and
+        ``heuristic_vs_exact.csv``). Without a Jacobian a note says why it is missing.
 
     Returns
     -------
@@ -455,6 +573,7 @@ def run_study_file(
     provenance: dict[str, Any] = {}
     study_dir = None
     result = None
+    exact = None
     if study.kind == "plant":
         P, Pd = _linear_plant(study)
         dynamic = _has_dynamics(P)
@@ -484,6 +603,8 @@ def run_study_file(
         if study.heuristics.identify and dynamic:
             dyn_table, n2 = _identified_table(study, heuristic, log)
             notes.extend(n2)
+        if compare_exact and dynamic and study.heuristics.source != "jacobian":
+            exact = _exact_analysis(study, result, notes)
     analysis = analyse(
         P,
         Pd,
@@ -498,6 +619,12 @@ def run_study_file(
         notes=notes,
         provenance=provenance,
     )
+    if dyn_table is not None:
+        analysis.verdicts.extend(dynamics_check_sentences(dyn_table, analysis.time_unit))
+    if exact is not None:
+        from crbridge.report.compare import attach_exact
+
+        attach_exact(analysis, exact, study.analysis.closed_loop_tau)
     if failed:
         analysis.verdicts.insert(0, "incomplete study: runs failed for " + "; ".join(failed))
     paths = write_report(analysis, out_dir, study)
@@ -556,11 +683,28 @@ def analyse_model_file(path: str | Path) -> Analysis:
 def demo(
     out: str | Path,
     *,
+    model: str = "column",
     use_python: bool = False,
     progress: bool = True,
     log: Callable[[str], None] = print,
 ) -> tuple[RunOutcome, str]:
-    """``crbridge demo``: the PG CSTR study on the bundled FMU (or the Python model), report in ``out``.
+    """``crbridge demo``: a whole study on a bundled FMU (or its Python model), report in ``out``.
+
+    Parameters
+    ----------
+    out
+        Report directory (the study directory is ``out/study``; ``out/study.toml`` is the study run).
+    model
+        ``"column"`` (default: the binary distillation column in the LV configuration, 2 x 2 with two
+        disturbances; the report also shows the exact linearisation of the same FMU next to the
+        short-cut heuristics) or ``"pg_cstr"`` (the propylene-glycol CSTR, a single loop); see
+        :data:`DEMO_STUDIES`.
+    use_python
+        Run the Python model of the same equations instead of the FMU.
+    progress
+        Show a progress bar of the perturbed runs.
+    log
+        Where progress messages go.
 
     The FMU is built with gcc when it is not cached. If that fails (no gcc, no fmpy headers), the
     demo says so and falls back to the Python model of the same equations.
@@ -569,48 +713,63 @@ def demo(
     -------
     tuple
         The :class:`RunOutcome` and a note saying which model ran.
+
+    Raises
+    ------
+    ValidationError
+        ``model`` is not one of :data:`DEMO_STUDIES`.
     """
     import tomllib
 
     from crbridge.errors import FMUError
     from crbridge.studyfile import parse_study
 
-    data = tomllib.loads(DEMO_STUDY)
+    if model not in DEMO_STUDIES:
+        msg = f"demo model {model!r} is not one of {sorted(DEMO_STUDIES)}"
+        raise ValidationError(msg, key="--model", value=model, expected=sorted(DEMO_STUDIES))
+    text, py_model, what = DEMO_STUDIES[model]
+    data = tomllib.loads(text)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    note = "PG CSTR FMU (FMI 2.0, Model Exchange), built from the project's C sources"
+    note = f"{what} FMU (FMI 2.0, Model Exchange), built from the project's C sources"
     if not use_python:
         try:
             resolve_model_ref(data["model"])  # build (or find) it now; run_study_file reports the path
         except FMUError as exc:
-            log(f"cannot build the PG CSTR FMU ({exc}); running the Python PG CSTR model instead")
+            log(f"cannot build the {what} FMU ({exc}); running the Python {what} model instead")
             use_python = True
-            note = f"Python PG CSTR model (FMU build failed: {exc})"
+            note = f"Python {what} model (FMU build failed: {exc})"
     if use_python:
-        data.update(name="PG CSTR (Python model)", model="pg_cstr", adapter="python")
-        data.pop("adapter_options", None)
+        text = _python_text(text, py_model)
+        data = tomllib.loads(text)
         if not note.startswith("Python"):
-            note = "Python PG CSTR model (crbridge_python.models.pg_cstr), same equations as the FMU"
-    (out / "study.toml").write_text(_demo_text(data, use_python), encoding="utf-8")
-    study = parse_study(data, file=out / "study.toml", text=DEMO_STUDY)
+            note = f"Python {what} model (crbridge_python.models, {py_model!r}), same equations as the FMU"
+    (out / "study.toml").write_text(text, encoding="utf-8")
+    study = parse_study(data, file=out / "study.toml", text=text)
     log(f"crbridge demo: {note}")
+    kwargs: dict[str, Any] = {"out": out, "progress": progress, "log": log, "compare_exact": True}
     try:
-        outcome = run_study_file(study, out=out, progress=progress, log=log)
+        outcome = run_study_file(study, **kwargs)
     except StudyStateError:  # an old demo directory (e.g. from before the FMU was rebuilt): start afresh
         log(f"the study directory {out / 'study'} is from another version of the demo; starting afresh")
-        outcome = run_study_file(study, out=out, progress=progress, log=log, fresh=True)
+        outcome = run_study_file(study, fresh=True, **kwargs)
     return outcome, note
 
 
-def _demo_text(data: dict[str, Any], use_python: bool) -> str:
-    if not use_python:
-        return DEMO_STUDY
-    text = DEMO_STUDY.replace(
-        'model = "bundled-fmu:pg_cstr"          # the project\'s own FMU, built with gcc on '
-        'first use\nadapter = "fmu"',
-        'model = "pg_cstr"                      # the Python model of the same equations\nadapter = "python"',
+def _python_text(text: str, py_model: str) -> str:
+    """A demo study rewritten for the Python model of the same equations (no adapter options)."""
+    import re
+
+    text = re.sub(
+        r"^model = .*$",
+        f'model = "{py_model}"'.ljust(39) + "# the Python model of the same equations",
+        text,
+        count=1,
+        flags=re.M,
     )
-    text = text.replace('name = "PG CSTR (FMU)"', 'name = "PG CSTR (Python model)"')
+    text = re.sub(r"^adapter = .*$", 'adapter = "python"', text, count=1, flags=re.M)
+    text = re.sub(r'^(name = ".*)\(FMU\)"', r'\1(Python model)"', text, count=1, flags=re.M)
+    text = text.replace(" as an FMU (", ", Python model (", 1)
     start = text.index("[adapter_options]")
     end = text.index("[[manipulated]]")
     return text[:start] + text[end:]

@@ -31,6 +31,7 @@ TABLE_FILES: dict[str, str] = {
     "uncontrolled": "uncontrolled_offset.csv",
     "dynamics": "dynamics_heuristic_vs_identified.csv",
     "diagnostics": "perturbation_diagnostics.csv",
+    "exact_comparison": "heuristic_vs_exact.csv",
 }
 
 
