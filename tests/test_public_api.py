@@ -34,7 +34,8 @@ def test_unknown_attribute_is_attribute_error() -> None:
 def test_import_is_light() -> None:
     code = (
         "import sys, crbridge\n"
-        "heavy = [m for m in ('fmpy', 'matplotlib', 'dask', 'distributed', 'scipy.optimize') if m in sys.modules]\n"
+        "names = ('fmpy', 'matplotlib', 'dask', 'distributed', 'scipy.optimize')\n"
+        "heavy = [m for m in names if m in sys.modules]\n"
         "print(','.join(heavy))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
