@@ -71,11 +71,35 @@ def crbridge(
 
 
 @pytest.fixture(scope="session")
-def demo_run(tmp_path_factory, pg_cstr_fmu2, fmu_cache):
-    """One `crbridge demo --json` run in a subprocess, shared by the demo tests."""
+def demo_run(tmp_path_factory, column_fmu2, fmu_cache):
+    """One `crbridge demo --json` run (the column FMU) in a subprocess, shared by the demo tests."""
     out = tmp_path_factory.mktemp("demo") / "report"
     proc = crbridge("demo", "--out", str(out), "--json", CRBRIDGE_FMU_CACHE=str(fmu_cache))
     return proc, out
+
+
+def _column_gains_by_hand(study: dict) -> pd.DataFrame:
+    """Scaled gains of the Python column model by central differences, independent of the FMU path."""
+    import crbridge
+
+    mvs = [m["name"] for m in study["manipulated"]] + [d["name"] for d in study["disturbances"]]
+    ranges = {m["name"]: m["allowed_change"] for m in study["manipulated"] + study["disturbances"]}
+    cvs = [c["name"] for c in study["controlled"]]
+    gains = pd.DataFrame(index=cvs, columns=mvs, dtype=float)
+    with crbridge.open_model("column") as col:
+        col.solve()
+        nominal = col.get_values(mvs)
+        for u in mvs:
+            h = 1e-5 * abs(nominal[u])
+            y = []
+            for sign in (1, -1):
+                col.set_values({**nominal, u: nominal[u] + sign * h})
+                col.solve()
+                y.append(col.get_values(cvs))
+            for c in cvs:
+                gains.loc[c, u] = (y[0][c] - y[1][c]) / (2 * h) * ranges[u]
+        col.set_values(nominal)
+    return gains
 
 
 # --- in-process sub-commands ---------------------------------------------------------------------
@@ -241,28 +265,85 @@ def test_run_flowsheet_in_process(tmp_path, capsys, cases):
 
 # --- subprocesses: demo, run, interrupt and resume ---------------------------------------------------
 @pytest.mark.slow
-def test_demo_runs_the_fmu_study(demo_run, cases):
+def test_demo_runs_the_column_fmu_study(demo_run):
+    import tomllib
+
     proc, out = demo_run
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
+    assert "column" in data["demo"]
     assert "FMU" in data["demo"]
-    assert "using the bundled FMU pg_cstr" in proc.stderr
-    # the scaled gain matches the published PG CSTR value (cases.json pg_cstr)
+    assert "using the bundled FMU column (FMI 2.0)" in proc.stderr
+    study = tomllib.loads((out / "study.toml").read_text())
+    assert study["model"] == "bundled-fmu:column"
+    # the gains are the exact ones (directional derivatives), equal to central differences on the
+    # Python model of the same equations
+    diag = pd.read_csv(out / "perturbation_diagnostics.csv", index_col=0)
+    assert set(diag["method"]) == {"exact"}
+    hand = _column_gains_by_hand(study)
     p = pd.read_csv(out / "gains.csv", index_col=0)
-    assert p.loc["T_out", "qw"] / 82.4 == pytest.approx(cases["pg_cstr"]["expected"]["P_gain"], rel=0.01)
+    pd_ = pd.read_csv(out / "gains_disturbances.csv", index_col=0)
+    both = pd.concat([p, pd_], axis=1).loc[hand.index, hand.columns]
+    np.testing.assert_allclose(both.to_numpy(), hand.to_numpy(float), rtol=1e-4)
+    # RGA and pairing: the LV column's large relative gain, from the gains themselves (full precision
+    # from the JSON; the CSV files hold 6 digits, which lambda11 ~ 75 amplifies)
+    g = np.array(data["gains"]["data"])
+    assert data["gains"]["index"] == ["xD_out", "xB_out"]
+    assert data["gains"]["columns"] == ["L", "V"]
+    lam11 = 1.0 / (1.0 - g[0, 1] * g[1, 0] / (g[0, 0] * g[1, 1]))
+    assert data["rga"]["data"][0][0] == pytest.approx(lam11, rel=1e-9)
+    assert lam11 > 10
+    assert data["pairing"] == {"xD_out": "L", "xB_out": "V"}
+    assert data["verdicts"][0] == f"pair xD_out-L, xB_out-V; lambda11 = {lam11:.3g}"
+    tuning = pd.read_csv(out / "imc_pi_tuning.csv", index_col=0)
+    assert list(tuning.index) == ["xD_out-L", "xB_out-V"]
     for name in (
         "report.html",
         "dc_map.png",
+        "dc_map_exact.png",
         "drga.png",
+        "drga_exact.png",
         "dynamics.png",
-        "gains.csv",
-        "imc_pi_tuning.csv",
+        "heuristic_vs_exact.csv",
+        "exact/imc_pi_tuning.csv",
         "study.toml",
     ):
         assert (out / name).is_file(), name
     assert (out / "study" / "result.json").is_file()
-    assert data["verdicts"][0] == "single loop T_out-qw: no pairing to choose"
-    assert any(v.startswith("qw ") for v in data["verdicts"])
+
+
+@pytest.mark.slow
+def test_demo_states_how_far_the_heuristic_dynamics_are_off(demo_run):
+    """The high-purity column is ~30x slower than the short-cut tau; the report must say so."""
+    from crbridge.report.verdicts import fmt_num
+
+    proc, out = demo_run
+    data = json.loads(proc.stdout)
+    dyn = pd.read_csv(out / "dynamics_heuristic_vs_identified.csv", index_col=[0, 1])
+    assert dyn["settled"].all()  # the horizon covers the slow mode
+    ratio = dyn["tau_identified"] / dyn["tau_heuristic"]
+    assert (ratio > 10).all()
+    assert dyn["tau_off"].all()
+    assert (dyn["k_ratio"].sub(1).abs() < 0.05).all()  # +-0.1 % symmetric steps: gains agree
+    (sentence,) = [v for v in data["verdicts"] if v.startswith("dynamics check: the model's own step")]
+    assert f"{fmt_num(ratio.min(), 2)}-{fmt_num(ratio.max(), 2)}x the heuristic" in sentence
+    assert "for every pair" in sentence
+    # two independent routes to the slow mode agree: the exact linearisation's fitted FOPDT tau and
+    # the identified one, while the heuristic is an order of magnitude faster
+    exact = pd.read_csv(out / "exact" / "imc_pi_tuning.csv", index_col=0)
+    heur = pd.read_csv(out / "imc_pi_tuning.csv", index_col=0)
+    for loop in exact.index:
+        y, u = loop.split("-")
+        assert exact.loc[loop, "tau"] == pytest.approx(dyn.loc[(y, u), "tau_identified"], rel=0.2)
+        assert exact.loc[loop, "tau"] > 10 * heur.loc[loop, "tau"]
+    cmp = pd.read_csv(out / "heuristic_vs_exact.csv", index_col=0)
+    assert cmp.loc["recommended pairing"].tolist() == ["xD_out-L, xB_out-V"] * 2
+    drga_rows = [i for i in cmp.index if i.startswith("DRGA xD_out-L at w = ")]
+    assert len(drga_rows) == 1
+    h, e = cmp.loc[drga_rows[0]].astype(float)
+    assert e < h  # the slow exact model decouples at lower frequency than the heuristic
+    assert any(v.startswith("exact linearisation (42 states)") for v in data["verdicts"])
+    assert data["exact"]["pairing"] == data["pairing"]
 
 
 @pytest.mark.slow
@@ -273,6 +354,58 @@ def test_demo_text_output_says_where_the_report_is(demo_run, fmu_cache):
     assert proc.returncode == 0, proc.stderr
     assert f"report written to {out / 'report.html'}" in proc.stdout
     assert "resuming the study" in proc.stdout
+    assert "dynamics check:" in proc.stdout
+
+
+@pytest.mark.slow
+def test_demo_pg_cstr_model(tmp_path, pg_cstr_fmu2, fmu_cache, cases):
+    """``--model pg_cstr`` keeps the single-loop reactor demo."""
+    out = tmp_path / "pg"
+    proc = crbridge(
+        "demo", "--model", "pg_cstr", "--out", str(out), "--json", CRBRIDGE_FMU_CACHE=str(fmu_cache)
+    )
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert "PG CSTR FMU" in data["demo"]
+    assert "using the bundled FMU pg_cstr" in proc.stderr
+    # the scaled gain matches the published PG CSTR value (cases.json pg_cstr)
+    p = pd.read_csv(out / "gains.csv", index_col=0)
+    assert p.loc["T_out", "qw"] / 82.4 == pytest.approx(cases["pg_cstr"]["expected"]["P_gain"], rel=0.01)
+    assert data["verdicts"][0] == "single loop T_out-qw: no pairing to choose"
+    assert any(v.startswith("qw ") for v in data["verdicts"])
+    assert any(v.startswith("dynamics check: the heuristic gains") for v in data["verdicts"])
+    assert (out / "dc_map_exact.png").is_file()
+    assert not (out / "drga_exact.png").exists()  # a single loop has no DRGA to compare
+
+
+def test_demo_model_choices_and_python_study_text(capsys):
+    import tomllib
+
+    from crbridge.report.runner import DEMO_STUDIES, _python_text
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["demo", "--model", "nope"])
+    assert exc.value.code == 2
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+    for name, (text, py_model, _what) in DEMO_STUDIES.items():
+        data = tomllib.loads(_python_text(text, py_model))
+        assert data["model"] == py_model
+        assert data["adapter"] == "python"
+        assert "adapter_options" not in data
+        assert data["name"].endswith("(Python model)")
+        assert tomllib.loads(text)["model"] == f"bundled-fmu:{name}"
+
+
+def test_progress_bar_only_for_finite_difference_runs(tmp_path, capsys):
+    """The exact (Jacobian) path runs no perturbed solves, so it shows no bar (it used to show 0/8)."""
+    text = (EXAMPLES / "column.toml").read_text()
+    assert cli.main(["run", str(EXAMPLES / "column.toml"), "--out", str(tmp_path / "a")]) == 0
+    assert "run/s" not in capsys.readouterr().err
+    fd = tmp_path / "fd.toml"
+    fd.write_text(text.replace("[[manipulated]]", '[gains]\nmethod = "fd"\n\n[[manipulated]]', 1))
+    assert cli.main(["run", str(fd), "--out", str(tmp_path / "b")]) == 0
+    err = capsys.readouterr().err
+    assert "/8 [" in err  # + and - steps of 4 inputs
 
 
 @pytest.mark.slow
