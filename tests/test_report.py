@@ -336,3 +336,171 @@ def test_report_without_matplotlib_still_writes_tables_and_html(shell, tmp_path,
     assert paths["gains"].is_file()
     assert any("matplotlib is not installed" in n for n in a.notes)
     assert "matplotlib is not installed" in paths["html"].read_text()
+
+
+# --- demo: heuristic dynamics checked against identified and exact dynamics ------------------------
+def _slowed(case: dict, factor: float, pd_gain: float = 1.0) -> dict:
+    """The case with every lag ``factor`` times slower (dead times unchanged), Pd gains times ``pd_gain``."""
+    import copy
+
+    c = copy.deepcopy(case)
+    for key in ("P", "Pd"):
+        for row in c[key]:
+            for el in row:
+                el["tau"] = [t * factor for t in el["tau"]]
+                if key == "Pd":
+                    el["k"] *= pd_gain
+    return c
+
+
+@pytest.fixture(scope="module")
+def lv_pair(cases):
+    """The LV column case as the 'heuristic' plant and a 30x slower copy with 10x larger disturbance
+    gains (so that its DC crosses 1) as the 'exact' one."""
+    from crbridge.report.compare import attach_exact
+
+    opts = AnalysisOptions(w_min=1e-4, w_max=1.0, n_w=90, closed_loop_tau=10.0)
+    h = analyse(*plant(cases["lv_column"]), opts, name="lv")
+    e = analyse(*plant(_slowed(cases["lv_column"], 30.0, 10.0)), opts, name="lv, exact linearisation")
+    n_before = len(h.verdicts)
+    attach_exact(h, e, closed_loop_tau=10.0)
+    return h, e, n_before
+
+
+def test_exact_comparison_table_and_verdicts(lv_pair, cases):
+    import crbridge
+
+    h, e, n_before = lv_pair
+    assert h.exact is e
+    t = h.exact_comparison
+    assert t.loc["recommended pairing"].tolist() == ["xD-L, xB-V"] * 2
+    assert float(t.loc["RGA xD-L at steady state"].iloc[0]) == pytest.approx(float(h.rga.loc["xD", "L"]))
+    # the DRGA row is the DRGA of each plant at the grid frequency nearest 1/closed_loop_tau
+    k = int(np.argmin(np.abs(np.log10(h.w) + 1.0)))
+    row = [i for i in t.index if i.startswith("DRGA xD-L at w = ")]
+    assert row == [f"DRGA xD-L at w = {fmt_num(0.1)} rad/min"]
+    case = cases["lv_column"]
+    for col, c in zip(t.columns, (case, _slowed(case, 30.0, 10.0)), strict=True):
+        direct = np.asarray(crbridge.drga(plant(c)[0], [h.w[k]]).values, dtype=float)[0, 0, 0]
+        assert float(t.loc[row[0], col]) == pytest.approx(direct, rel=1e-9)
+    new = h.verdicts[n_before:]
+    assert new[0].startswith("exact linearisation of the same model, for comparison: same steady-state gains")
+    assert any(v.startswith("DRGA at w = 0.1 rad/min: xD-L ") for v in new)
+    tau_h = float(h.tuning.loc["xD-L", "tau"])
+    tau_e = float(e.tuning.loc["xD-L", "tau"])
+    assert tau_e == pytest.approx(30 * tau_h)
+    (imc,) = [v for v in new if v.startswith("IMC-PI from the heuristic FOPDT")]
+    assert f"xD-L tau {fmt_num(tau_h, 3)} vs {fmt_num(tau_e, 3)} min" in imc
+    assert h.to_dict()["exact"]["pairing"] == e.pairing
+    # the larger disturbances saturate the exact model only, and the DC sentence says so
+    assert not any(s.saturates for s in h.saturation)
+    assert all(s.saturates for s in e.saturation)
+    (dc,) = [v for v in new if v.startswith("largest disturbance cost: ")]
+    assert dc.count("saturates on the exact model only") == 2
+    assert t.loc["L saturates"].tolist() == [False, True]
+
+
+def test_exact_comparison_figures(lv_pair, tmp_path):
+    from crbridge.plots import DC1_LINEWIDTH
+    from crbridge.report import make_figures
+
+    h, e, _ = lv_pair
+    figs = make_figures(h)
+    assert {"dc_map", "drga", "dc_map_exact", "drga_exact"} <= set(figs)
+    dc = figs["dc_map_exact"][1]
+    titles = [ax.get_title().split("\n")[0] for ax in dc.axes]
+    assert titles == [
+        "L: heuristic (holdups)",
+        "V: heuristic (holdups)",
+        "L: exact linearisation",
+        "V: exact linearisation",
+    ]
+    for ax, a, mv in zip(dc.axes, (h, h, e, e), ("L", "V", "L", "V"), strict=True):
+        zmax = float(np.max(a.dc_map[mv]))
+        assert f"max {zmax:.3g}" in ax.get_title()
+        bold = [c for c in ax.collections if c.get_gid() == "dc1"]
+        crosses = float(np.min(a.dc_map[mv])) < 1.0 < zmax
+        assert crosses == (a is e)
+        assert bool(bold) == crosses
+        if bold:
+            assert bold[0].get_linewidths()[0] == DC1_LINEWIDTH
+            assert "bold: DC = 1" in ax.get_title()
+        else:
+            assert "DC < 1 everywhere" in ax.get_title()
+        assert ax.get_xlabel() == "log10 w (w in rad/min)"
+        assert ax.get_ylabel() == "disturbance direction (deg)"
+    # both rows of one MV share the colour levels
+    for k in range(2):
+        fills = [ax.collections[0] for ax in (dc.axes[k], dc.axes[k + 2])]
+        assert all(f.get_gid() == "dc_fill" for f in fills)
+        np.testing.assert_allclose(fills[0].levels, fills[1].levels)
+    drga = figs["drga_exact"][1]
+    assert len(drga.axes) == 2
+    for ax, y in zip(drga.axes, h.controlled, strict=True):
+        gids = {ln.get_gid() for ln in ax.get_lines()}
+        assert {f"drga:{m}:{y}:{u}" for m in ("heuristic", "exact") for u in h.mvs} <= gids
+        assert ax.get_yscale() == "symlog"
+    paths = write_report(h, tmp_path)
+    assert paths["dc_map_exact"].is_file()
+    assert paths["exact_comparison"].name == "heuristic_vs_exact.csv"
+    assert (tmp_path / "exact" / "rga.csv").is_file()
+    page = (tmp_path / "report.html").read_text()
+    assert "<h2>Heuristic vs exact linearisation</h2>" in page
+
+
+def test_dynamics_check_sentences():
+    from crbridge.report.compare import dynamics_check_sentences
+
+    idx = pd.MultiIndex.from_tuples([("y", "u"), ("y", "d")], names=["output", "input"])
+    base = {
+        "k_heuristic": [1.0, 2.0],
+        "k_identified": [1.01, 2.0],
+        "tau_heuristic": [10.0, 10.0],
+        "tau_identified": [11.0, 9.0],
+        "theta_heuristic": [0.0, 1.0],
+        "theta_identified": [0.0, 1.1],
+        "settled": [True, True],
+        "negligible": [False, False],
+        "k_off": [False, False],
+        "tau_off": [False, False],
+        "theta_off": [False, False],
+        "off": [False, False],
+    }
+    ok = dynamics_check_sentences(pd.DataFrame(base, index=idx))
+    assert ok == [
+        "dynamics check: the heuristic gains, time constants and dead times agree with the model's "
+        "own step responses within a factor of 2 for every pair"
+    ]
+    slow = dict(base, tau_identified=[300.0, 9.0], tau_off=[True, False], off=[True, False])
+    out = dynamics_check_sentences(pd.DataFrame(slow, index=idx), "min")
+    assert out[0].startswith(
+        "dynamics check: the model's own step responses have time constants of 300 min, 30x the "
+        "heuristic 10 min, for 1 of 2 pairs (y-u): beyond the factor of 2; the short-cut model is too fast"
+    )
+    assert out[-1] == "dynamics check: within a factor of 2 for y-d"
+
+
+def test_dynamics_figure_readable_when_decades_apart(lv_pair):
+    from crbridge.report import make_figures
+
+    h, _, _ = lv_pair
+    idx = pd.MultiIndex.from_tuples([("xD", "L"), ("xB", "V")])
+    table = pd.DataFrame(
+        {
+            "tau_heuristic": [19.3, 19.3],
+            "tau_identified": [570.0, 560.0],
+            "theta_heuristic": [0.0, 1.5],
+            "theta_identified": [9.6, 0.0],
+        },
+        index=idx,
+    )
+    from dataclasses import replace
+
+    fig = make_figures(replace(h, dynamics=table, exact=None), ["dynamics"])["dynamics"][1]
+    ax_tau, ax_theta = fig.axes[:2]
+    assert ax_tau.get_yscale() == "log"
+    lo, _hi = ax_tau.get_ylim()
+    assert lo < 19.3  # the small bars still show
+    assert ax_tau.get_legend() is None
+    assert ax_theta.get_legend() is None
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["heuristic", "identified"]
