@@ -283,7 +283,15 @@ class Element:
                     wn, zeta = self.second_order
                     val /= (s / wn) ** 2 + 2.0 * zeta * s / wn + 1.0
         if self.theta:
-            val = val * np.exp(-self.theta * s)
+            with np.errstate(over="ignore", invalid="ignore"):
+                arg = -self.theta * s
+                val = val * np.exp(arg)
+            if not np.all(np.isfinite(arg)):
+                msg = (
+                    f"dead time theta = {self.theta:g} at |s| up to {float(np.max(np.abs(s))):g} exceeds "
+                    "the floating-point range: exp(-theta s) is undefined there"
+                )
+                raise ValidationError(msg, key="theta", value=self.theta)
         return val
 
     def freqresp(self, w: Any) -> np.ndarray:

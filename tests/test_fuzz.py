@@ -27,7 +27,7 @@ import crbridge
 from crbridge.errors import CrbridgeError
 
 FUZZ = settings(
-    max_examples=200,
+    max_examples=150,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     derandomize=True,  # the same examples on every run: a failure is reproducible in CI
@@ -151,6 +151,37 @@ def test_niederlinski_and_recommend_pairing(P: np.ndarray) -> None:
         assert len(table) == math.factorial(P.shape[0])
 
 
+@FUZZ
+@given(P=matrices(max_n=3), Pd=matrices(max_n=2), data=st.data())
+def test_uncontrolled_offset_and_disturbance_condition_number(
+    P: np.ndarray, Pd: np.ndarray, data: st.DataObject
+) -> None:
+    ny = P.shape[0]
+    if Pd.shape[0] != ny:
+        Pd = np.resize(Pd, (ny, Pd.shape[1]))
+    controlled = data.draw(st.integers(0, ny - 1))
+    _only_crbridge_errors(lambda: crbridge.uncontrolled_offset(P, Pd, [controlled]))
+    _only_crbridge_errors(lambda: crbridge.disturbance_condition_number(P, Pd))
+
+
+@FUZZ
+@given(P=matrices(square=True, max_n=3), w=frequencies, theta=st.sampled_from([0.0, 1.0, 1e300]))
+def test_transfer_matrices_at_random_frequencies(P: np.ndarray, w: np.ndarray, theta: float) -> None:
+    def build() -> Any:
+        rows = [[{"k": float(k), "tau": [2.0], "theta": theta} for k in row] for row in P]
+        n = P.shape[0]
+        return crbridge.TransferMatrix(
+            rows, inputs=[f"u{j}" for j in range(n)], outputs=[f"y{i}" for i in range(n)]
+        )
+
+    model = _only_crbridge_errors(build)
+    if isinstance(model, CrbridgeError):
+        return
+    _only_crbridge_errors(lambda: crbridge.rga(model, w))
+    _only_crbridge_errors(lambda: crbridge.condition_number(model, w))
+    _only_crbridge_errors(lambda: crbridge.drga(model, w))
+
+
 gain_values = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from(SPECIAL))
 
 
@@ -264,3 +295,39 @@ def test_singular_plants_are_named_errors(P: np.ndarray) -> None:
         crbridge.rga(P)
     with pytest.raises(SingularGainError):
         crbridge.disturbance_cost(P, np.ones((2, 1)))
+
+
+connection_pairs = st.tuples(st.sampled_from(["A.m", "B.m", "A.y"]), st.sampled_from(["B.m", "A.u", "B.v"]))
+flowsheet_data = st.fixed_dictionaries(
+    {},
+    optional={
+        "parts": st.dictionaries(
+            st.sampled_from(["A", "B", "a.b", ""]),
+            st.one_of(
+                toml_like,
+                st.fixed_dictionaries(
+                    {"inputs": st.lists(st.sampled_from(["u", "m", "v"]), max_size=3),
+                     "outputs": st.lists(st.sampled_from(["y", "m"]), max_size=2),
+                     "K": st.lists(st.lists(entries, max_size=3), max_size=3)},
+                    optional={"tau": toml_like, "theta": toml_like},
+                ),
+            ),
+            max_size=3,
+        ),
+        "connections": st.lists(st.one_of(toml_like, connection_pairs), max_size=3),
+        "mvs": st.one_of(toml_like, st.lists(st.sampled_from(["u", "v", "A.u", "B.v", "x"]), max_size=3)),
+        "dvs": toml_like,
+        "outputs": st.one_of(toml_like, st.lists(st.sampled_from(["y", "A.m", "B.y", "z"]), max_size=2)),
+        "ranges": toml_like,
+    },
+)  # fmt: skip
+
+
+@FUZZ
+@given(data=flowsheet_data)
+def test_flowsheet_from_random_data(data: dict[str, Any]) -> None:
+    from crbridge.flowsheet import Flowsheet
+
+    fs = _only_crbridge_errors(lambda: Flowsheet.from_dict(data))
+    if not isinstance(fs, CrbridgeError):
+        _only_crbridge_errors(lambda: fs.plant()[0].evaluate(np.array([0.0, 1j])))

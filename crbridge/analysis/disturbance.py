@@ -22,7 +22,6 @@ from crbridge.analysis._inputs import (
     Plant,
     as_directions,
     as_plant,
-    check_invertible,
     direction_labels,
     normalised,
     pinv_checked,
@@ -106,6 +105,16 @@ def _cancelling_inputs(
         )
         raise NonSquareError(msg, matrix="P", shape=(ny, nu))
     return -(pinv_checked(plant.values, plant, cond_limit) @ dist.values), True
+
+
+def _finite(x: np.ndarray, what: str, plant: Plant) -> None:
+    """Refuse a result that overflowed the floating-point range (gains of 1e300 and 1e-300 mixed)."""
+    if not np.all(np.isfinite(x)):
+        msg = (
+            f"{what} of {plant.name} exceeds the floating-point range (gains up to "
+            f"{float(np.max(np.abs(plant.values))):.3g}); scale the plant (allowed changes, units)"
+        )
+        raise AnalysisError(msg, matrix=plant.name)
 
 
 def _norm(u: np.ndarray, norm: float | str, axis: int) -> np.ndarray:
@@ -535,10 +544,12 @@ def uncontrolled_offset(
         )
         raise NonSquareError(msg, matrix="P1", shape=P1.shape)
     P2, Pd2 = plant.values[:, u_rows, :], dist.values[:, u_rows, :]
-    check_invertible(P1.values, P1, cond_limit, what="P1")
-    G = Pd2 - P2 @ np.linalg.solve(P1.values, Pd1.values)  # (nw, ny2, nd)
+    X1 = solve_checked(P1.values, Pd1.values, P1, cond_limit, what="P1")
     D, single = as_directions(d, dist.inputs)
-    Y = np.swapaxes(G @ D.T, -1, -2)  # (nw, ndir, ny2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        G = Pd2 - P2 @ X1  # (nw, ny2, nd)
+        Y = np.swapaxes(G @ D.T, -1, -2)  # (nw, ndir, ny2)
+    _finite(Y, "the uncontrolled offset Pd2 - P2 P1^-1 Pd1", plant)
     names = [plant.outputs[i] for i in u_rows]
     labels = direction_labels(D)
     if plant.steady:
@@ -599,12 +610,14 @@ def disturbance_condition_number(
     X = solve_checked(plant.values, G, plant, cond_limit)  # P^-1 g_d
     scale = np.max(np.abs(plant.values), axis=(1, 2))
     smax = np.linalg.svd(normalised(plant.values), compute_uv=False)[:, 0] * scale
-    gnorm = np.linalg.norm(G, axis=1)
+    gnorm = _norm(G, 2, axis=1)
     if np.any(gnorm == 0):
         j = int(np.argwhere(gnorm == 0)[0][1])
         msg = f"disturbance direction {direction_labels(D)[j]} has no effect on the outputs (Pd d = 0)"
         raise AnalysisError(msg, key="d")
-    gamma = smax[:, None] * np.linalg.norm(X, axis=1) / gnorm  # (nw, ndir)
+    with np.errstate(over="ignore", invalid="ignore"):
+        gamma = smax[:, None] * (_norm(X, 2, axis=1) / gnorm)  # (nw, ndir)
+    _finite(gamma, "the disturbance condition number", plant)
     labels = direction_labels(D)
     if plant.steady:
         if single:
