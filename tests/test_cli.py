@@ -347,6 +347,25 @@ def test_demo_states_how_far_the_heuristic_dynamics_are_off(demo_run):
 
 
 @pytest.mark.slow
+def test_getting_started_claims_match_the_demo(demo_run):
+    """docs/getting-started.md describes the demo's numbers in round figures; they must hold."""
+    proc, out = demo_run
+    data = json.loads(proc.stdout)
+    assert 70 < data["rga"]["data"][0][0] < 80  # "about 75 on the diagonal"
+    assert 250 < data["condition_number"] < 350  # "about 300"
+    # "never exceeds about 0.2: neither valve saturates", on the exact model too
+    assert all(0.19 < s["max_dc"] < 0.21 and not s["saturates"] for s in data["saturation"])
+    assert all(s["max_dc"] < 0.22 and not s["saturates"] for s in data["exact"]["saturation"])
+    dyn = pd.read_csv(out / "dynamics_heuristic_vs_identified.csv", index_col=[0, 1])
+    assert dyn["tau_heuristic"].between(18, 20).all()  # "about 19 min"
+    assert dyn["tau_identified"].between(520, 620).all()  # "about 570 min"
+    assert (dyn["tau_identified"] / dyn["tau_heuristic"]).between(25, 35).all()  # "some 30 times"
+    exact = pd.read_csv(out / "exact" / "imc_pi_tuning.csv", index_col=0)
+    assert exact["tau_i"].between(530, 630).all()  # "tau_i about 580 min"
+    assert any("(42 states)" in v for v in data["verdicts"])
+
+
+@pytest.mark.slow
 def test_demo_text_output_says_where_the_report_is(demo_run, fmu_cache):
     _, out = demo_run
     # second run reuses the finished study directory: no re-computation, same report
