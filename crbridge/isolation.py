@@ -23,6 +23,7 @@ import contextlib
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 import traceback
 from collections.abc import Mapping, Sequence
@@ -50,10 +51,20 @@ def _open_from_spec(spec: ReopenSpec) -> Session:
     return open_from_spec(spec)
 
 
+def _exit_with_parent(parent: int, period: float = 0.5) -> None:  # pragma: no cover - in the child
+    """Watchdog thread of a worker: end the process when the parent is gone (killed with SIGKILL
+    while the simulator hangs, the worker would otherwise spin on as an orphan)."""
+    while True:
+        time.sleep(period)
+        if os.getppid() != parent:
+            os._exit(70)
+
+
 def _worker_main(conn: Any, spec: ReopenSpec) -> None:  # pragma: no cover - runs in the child
     """Serve calls on one session until told to stop or the pipe closes."""
     # The parent handles Ctrl-C; a worker must not die of it half-way through a call.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     try:
         session = _open_from_spec(spec)
         conn.send(("ok", None))

@@ -451,3 +451,80 @@ def test_sweep_killed_with_sigkill_resumes_without_loss(
     assert resumed[columns].equals(reference[columns])
     fig = Figures(runs=len(KILL_DESIGNS), failed=0, logged=len(keys), lost=len(KILL_DESIGNS) - len(set(keys)))
     _record("sweep-sigkill-resume", fig)
+
+
+# --- a study killed while its isolated simulator hangs: no orphan, resumable -------------------------
+STUDY_RUNNER = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from crbridge.perturb import run_study
+from test_faults import FAULTY, _study
+if __name__ == "__main__":
+    study = _study(FAULTY, "python", 16.0)  # the first + run of u (17) hangs
+    study["execution"]["call_timeout"] = 120.0
+    run_study(study, study_dir=sys.argv[1])
+"""
+
+
+def _children(pid: int) -> list[int]:
+    """Processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat_fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(stat_fields[1]) == pid and stat_fields[0] != "Z":
+                out.append(int(entry.name))
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+def test_sigkill_during_a_hang_leaves_no_orphan_and_resumes(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    directory = tmp_path / "hung"
+    script = tmp_path / "runner.py"
+    script.write_text(STUDY_RUNNER, encoding="utf-8")
+    proc = subprocess.Popen([sys.executable, str(script), str(directory)])
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60
+        while not (directory / "study.json").exists():  # nominal point solved: the + run hangs next
+            assert proc.poll() is None, "the study ended before it could be killed"
+            assert time.monotonic() < deadline, "the study never started"
+            time.sleep(0.05)
+        time.sleep(1.0)
+        workers = _children(proc.pid)
+        assert workers, "no isolated worker found"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+    # the hung worker notices that its parent is gone and ends (no orphan spinning on)
+    deadline = time.monotonic() + 10
+    while any(_running(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _running(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"orphaned worker(s) {left} still running after the study was killed"
+    # resume the same study directory with a short call timeout: where runs execute is not part of
+    # the study's identity, and the hang is now recorded as a failed run
+    study = _study(FAULTY, "python", 16.0)
+    result = run_study(study, study_dir=directory)
+    np.testing.assert_allclose(result.gains().to_numpy(), [[2.0, 1.0]], rtol=1e-9)
+    hung = [r for r in _log(directory) if not r["converged"]]
+    assert [(r["input"], r["value"]) for r in hung] == [("u", HANG_AT)]
+    assert re.search(CAUSE[("python", "hang")], hung[0]["message"])
