@@ -57,6 +57,7 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             fig = plots.plot_dc_map(
                 a.w, a.directions_deg, a.dc_map, time_unit=unit, title=f"{a.name}: disturbance cost per MV"
             )
+            _state_in_titles(fig)
             figs["dc_map"] = (
                 "Disturbance-cost maps: scaled |u| of each MV over log10 w and disturbance "
                 "direction phi (d = [cos phi, sin phi]); the bold black line is DC = 1",
@@ -80,6 +81,7 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             pairing=a.pairing,
             title=f"{a.name}: dynamic RGA",
         )
+        _symlog_drga(fig, a.drga)
         cap = "Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold"
         if len(a.controlled) == 1:
             cap = "Dynamic RGA of a single loop: lambda = 1 at every frequency, there is nothing to pair"
@@ -112,6 +114,37 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             fig,
         )
     return figs
+
+
+def _state_in_titles(fig: Any) -> None:
+    """Move the "DC < 1 everywhere (max ...)" box of each DC panel above it, right of the MV title.
+
+    The box sits in the top-left corner of the map, where it hides the contour labels there; the
+    panel's main title (the MV name) is left as it is.
+    """
+    for ax in fig.axes:
+        for text in list(ax.texts):
+            msg = text.get_text()
+            if msg.startswith(("DC < 1 everywhere", "DC > 1 everywhere")):
+                text.remove()
+                ax.set_title(msg + "\n", loc="right", fontsize=8, color="0.3")  # a line above the MV
+
+
+def _symlog_drga(fig: Any, values: Any) -> None:
+    """A symmetric-log y axis (linear within +-1) when the DRGA spans more than +-10.
+
+    On a linear axis a relative gain of 75 squeezes the approach to 1 (or 0) at high frequency,
+    which decides the pairing there, into the reference lines.
+    """
+    import numpy as np
+
+    v = np.asarray(values, dtype=float)
+    if v.size == 0 or not np.isfinite(v).any() or np.nanmax(np.abs(v)) <= 10:
+        return
+    for ax in fig.axes:
+        ax.set_yscale("symlog", linthresh=1.0)
+        ax.set_ylabel(f"{ax.get_ylabel()}  (symlog)")
+        ax.grid(True, which="major", color="0.9", lw=0.6)
 
 
 def _readable_dynamics(fig: Any, table: Any, unit: str) -> None:
