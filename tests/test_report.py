@@ -504,3 +504,30 @@ def test_dynamics_figure_readable_when_decades_apart(lv_pair):
     assert ax_tau.get_legend() is None
     assert ax_theta.get_legend() is None
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["heuristic", "identified"]
+
+
+def test_interacting_plant_figures_stay_readable():
+    """lambda ~ 50: the DRGA goes to a symlog axis; a map with DC < 1 says so above the panel."""
+    from crbridge.report import make_figures
+
+    el = lambda k, tau: {"k": k, "tau": [tau], "theta": 0.5}  # noqa: E731
+    P = TransferMatrix(
+        [[el(1.0, 10), el(0.98, 12)], [el(1.0, 11), el(1.0, 10)]], inputs=["u1", "u2"], outputs=["y1", "y2"]
+    )
+    Pd = TransferMatrix(
+        [[el(0.001, 5), el(0.002, 5)], [el(0.002, 5), el(0.001, 5)]],
+        inputs=["d1", "d2"],
+        outputs=["y1", "y2"],
+    )
+    a = analyse(P, Pd, AnalysisOptions(w_min=1e-3, w_max=10.0, n_w=60, closed_loop_tau=5.0), name="tight")
+    assert a.rga.loc["y1", "u1"] == pytest.approx(50.0, rel=1e-6)
+    figs = make_figures(a)
+    for ax in figs["drga"][1].axes:
+        assert ax.get_yscale() == "symlog"
+        assert ax.get_ylabel().endswith("(symlog)")
+    for ax, mv in zip(figs["dc_map"][1].axes, a.mvs, strict=True):
+        assert ax.get_title() == mv
+        zmax = float(np.max(a.dc_map[mv]))
+        assert zmax < 1
+        assert ax.get_title(loc="right").strip() == f"DC < 1 everywhere (max {zmax:.3g})"
+        assert not [t for t in ax.texts if t.get_text().startswith("DC < 1")]
