@@ -81,8 +81,9 @@ def make_figures(analysis: Analysis, kinds: Sequence[str] = ("dc_map", "drga", "
             pairing=a.pairing,
             title=f"{a.name}: dynamic RGA",
         )
-        _symlog_drga(fig, a.drga)
         cap = "Dynamic RGA sign(lambda(0)) |lambda(jw)| of every element; paired elements bold"
+        if _symlog_drga(fig, a.drga):
+            cap += "; symmetric-log axis, linear within +-1"
         if len(a.controlled) == 1:
             cap = "Dynamic RGA of a single loop: lambda = 1 at every frequency, there is nothing to pair"
         figs["drga"] = (cap, fig)
@@ -130,21 +131,22 @@ def _state_in_titles(fig: Any) -> None:
                 ax.set_title(msg + "\n", loc="right", fontsize=8, color="0.3")  # a line above the MV
 
 
-def _symlog_drga(fig: Any, values: Any) -> None:
+def _symlog_drga(fig: Any, values: Any) -> bool:
     """A symmetric-log y axis (linear within +-1) when the DRGA spans more than +-10.
 
     On a linear axis a relative gain of 75 squeezes the approach to 1 (or 0) at high frequency,
-    which decides the pairing there, into the reference lines.
+    which decides the pairing there, into the reference lines. Returns whether it did.
     """
     import numpy as np
 
     v = np.asarray(values, dtype=float)
     if v.size == 0 or not np.isfinite(v).any() or np.nanmax(np.abs(v)) <= 10:
-        return
+        return False
     for ax in fig.axes:
         ax.set_yscale("symlog", linthresh=1.0)
         ax.set_ylabel(f"{ax.get_ylabel()}  (symlog)")
         ax.grid(True, which="major", color="0.9", lw=0.6)
+    return True
 
 
 def _readable_dynamics(fig: Any, table: Any, unit: str) -> None:

@@ -91,8 +91,8 @@ def dynamics_check_sentences(table: pd.DataFrame, time_unit: str = "min", factor
             f"{_span(ratio, 2)}x the heuristic {_span(tau['tau_heuristic'].to_numpy(float))} {time_unit}, "
             f"for {which}: beyond the factor of {f}"
             + (
-                "; the short-cut model is too fast, so its DRGA and DC maps sit too far right on the "
-                "frequency axis (see the exact linearisation)"
+                "; the short-cut model is too fast, so its DRGA, DC maps and IMC-PI settings are only "
+                "indicative"
                 if slower
                 else ""
             )
