@@ -217,6 +217,13 @@ STUDY_CASES: list[tuple[str, str, str, str, Any]] = [
         None,
     ),
     (
+        "a part input listed twice",
+        _sub(PARTS, '{ name = "d1", allowed_change = 0.5 }]', '{ name = "u1", allowed_change = 0.5 }]'),
+        "parts[0].inputs",
+        "duplicate part variable name(s) ['u1']",
+        None,
+    ),
+    (
         "a connection to an unknown part",
         _sub(PARTS, 'to = "B.m_in"', 'to = "C.m_in"'),
         "connections[0].to",
