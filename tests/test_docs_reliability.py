@@ -83,6 +83,8 @@ def test_toml_block_validates() -> None:
     study = parse_study({**base, **tomllib.loads(block)})
     assert study.execution.isolate is True
     assert study.execution.call_timeout == 60.0
+    # what `crbridge run` hands to the engine keeps the section
+    assert study.engine_study().execution == study.execution
 
 
 def test_page_names_every_run_error() -> None:
