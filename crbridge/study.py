@@ -32,7 +32,7 @@ import re
 import tomllib
 import types
 import typing
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -86,7 +86,9 @@ def reject_lax_scalars(model: type[BaseModel], value: Any, field_name: str | Non
     return value
 
 
-class _Strict(BaseModel):
+class StrictModel(BaseModel):
+    """Base of the study sections: unknown keys refused, assignments validated, no lax scalars."""
+
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
     @field_validator("*", mode="before")
@@ -95,14 +97,16 @@ class _Strict(BaseModel):
         return reject_lax_scalars(cls, v, info.field_name)
 
 
-def _finite(value: float | None, what: str) -> float | None:
+def finite(value: float | None, what: str | None = None) -> float | None:
+    """``value`` when it is ``None`` or finite; else a ``ValueError`` (naming ``what`` when given)."""
     if value is not None and not math.isfinite(value):
-        msg = f"expected a finite number for {what}, got {value!r}"
+        where = f" for {what}" if what else ""
+        msg = f"expected a finite number{where}, got {value!r}"
         raise ValueError(msg)
     return value
 
 
-class InputSpec(_Strict):
+class InputSpec(StrictModel):
     """One perturbed input (manipulated variable, disturbance or part input).
 
     Attributes
@@ -132,7 +136,7 @@ class InputSpec(_Strict):
     @field_validator("nominal", "allowed_change")
     @classmethod
     def _is_finite(cls, v: float | None) -> float | None:
-        return _finite(v, "this value")
+        return finite(v, "this value")
 
     @model_validator(mode="after")
     def _bounds(self) -> InputSpec:
@@ -149,7 +153,7 @@ class InputSpec(_Strict):
         return self
 
 
-class OutputSpec(_Strict):
+class OutputSpec(StrictModel):
     """One controlled (read) output.
 
     Attributes
@@ -185,7 +189,7 @@ def _check_unique(names: list[str], what: str) -> None:
         raise ValueError(msg)
 
 
-class PartSpec(_Strict):
+class PartSpec(StrictModel):
     """A component part (METHODS.md section 5): a subset of inputs and outputs studied on its own.
 
     The inputs may include intermediate variables (streams connecting the parts) as long as the
@@ -219,7 +223,7 @@ class PartSpec(_Strict):
         return v
 
 
-class StepOptions(_Strict):
+class StepOptions(StrictModel):
     """Step control of the finite-difference engine (METHODS.md section 4).
 
     Steps are relative to each input's allowed change: δ_j = relative step × Δu_j,max.
@@ -271,7 +275,7 @@ class StepOptions(_Strict):
         return self
 
 
-class GainOptions(_Strict):
+class GainOptions(StrictModel):
     """How the gains are obtained.
 
     Attributes
@@ -295,7 +299,7 @@ class GainOptions(_Strict):
     timeout: float | None = Field(default=None, gt=0)
 
 
-class HoldupOptions(_Strict):
+class HoldupOptions(StrictModel):
     """Collection of holdup data at the nominal point (METHODS.md sections 4 and 5).
 
     Attributes
@@ -308,7 +312,7 @@ class HoldupOptions(_Strict):
     collect: Literal["auto", "always", "never"] = "auto"
 
 
-class ExecutionOptions(_Strict):
+class ExecutionOptions(StrictModel):
     """Where the model runs (fault isolation, issue 9; docs/reliability.md).
 
     Attributes
@@ -332,10 +336,10 @@ class ExecutionOptions(_Strict):
     @field_validator("call_timeout")
     @classmethod
     def _timeout_finite(cls, v: float) -> float:
-        return _finite(v, "call_timeout")  # type: ignore[return-value]
+        return finite(v, "call_timeout")  # type: ignore[return-value]
 
 
-class Study(_Strict):
+class Study(StrictModel):
     """A perturbation study (METHODS.md sections 2 and 4).
 
     Attributes
@@ -488,7 +492,8 @@ def is_union_tag(part: str) -> bool:
     return bool(_UNION_TAG.match(part))
 
 
-def _loc_to_path(loc: tuple[Any, ...]) -> str:
+def loc_to_path(loc: Sequence[Any]) -> str:
+    """A pydantic error location as a key path: ``("manipulated", 0, "name")`` -> ``manipulated[0].name``."""
     out = ""
     for part in loc:
         if isinstance(part, int):
@@ -500,21 +505,24 @@ def _loc_to_path(loc: tuple[Any, ...]) -> str:
     return out
 
 
+def short_repr(value: Any) -> str:
+    """``repr(value)`` cut to 80 characters, for error messages."""
+    s = repr(value)
+    return s if len(s) <= 80 else s[:77] + "..."
+
+
 def _convert(exc: pydantic.ValidationError, source: str | Path | None) -> ValidationError:
     """Turn pydantic's error into crbridge's, naming every key path, value and expectation."""
     lines = []
     first: dict[str, Any] = {}
     for err in exc.errors(include_url=False):
-        path = _loc_to_path(tuple(err.get("loc", ()))) or "<study>"
+        path = loc_to_path(tuple(err.get("loc", ()))) or "<study>"
         msg = str(err.get("msg", "invalid value"))
         msg = msg.removeprefix("Value error, ")
         if err.get("type") == "extra_forbidden":
             msg = "unknown key (not part of the study format; check the spelling)"
         value = err.get("input")
-        shown = repr(value)
-        if len(shown) > 80:
-            shown = shown[:77] + "..."
-        got = "" if path == "<study>" else f" (got {shown})"
+        got = "" if path == "<study>" else f" (got {short_repr(value)})"
         lines.append(f"  {path}: {msg}{got}")
         if not first:
             first = {"key": path, "value": value, "expected": msg}

@@ -37,7 +37,7 @@ import pydantic
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from crbridge.errors import StudyFileError, close_matches
-from crbridge.study import Study, is_union_tag, reject_lax_scalars
+from crbridge.study import StrictModel, Study, finite, is_union_tag, loc_to_path, short_repr
 
 __all__ = [
     "FIGURES",
@@ -59,20 +59,10 @@ __all__ = [
 FIGURES: tuple[str, ...] = ("dc_map", "drga", "dynamics")
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", populate_by_name=True)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_lax_scalars(cls, v: Any, info: pydantic.ValidationInfo) -> Any:
-        return reject_lax_scalars(cls, v, info.field_name)
-
-
-def _finite(v: float | None) -> float | None:
-    if v is not None and not math.isfinite(v):
-        msg = f"expected a finite number, got {v!r}"
-        raise ValueError(msg)
-    return v
+class _Strict(StrictModel):
+    # the engine's strict base (unknown keys refused, no lax scalars), with TOML aliases (``lambda``)
+    # and plain assignment (validators below assign normalised values)
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, validate_assignment=False)
 
 
 class AnalysisOptions(_Strict):
@@ -123,7 +113,7 @@ class AnalysisOptions(_Strict):
     @field_validator("w_min", "w_max")
     @classmethod
     def _w_finite(cls, v: float) -> float:
-        return _finite(v)  # type: ignore[return-value]
+        return finite(v)  # type: ignore[return-value]
 
     @field_validator("directions")
     @classmethod
@@ -579,18 +569,6 @@ def locate_key(text: str, loc: Sequence[Any]) -> int | None:
     return None
 
 
-def _loc_str(loc: Sequence[Any]) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif isinstance(part, str) and is_union_tag(part):
-            continue
-        else:
-            out += ("." if out else "") + str(part)
-    return out
-
-
 _TYPE_HINTS = {
     "float_parsing": "a number",
     "float_type": "a number",
@@ -636,7 +614,7 @@ def parse_study(
         first: dict[str, Any] = {}
         for err in errors:
             loc = tuple(err.get("loc", ()))
-            key = _loc_str(loc) or "<top level>"
+            key = loc_to_path(loc) or "<top level>"
             typ = str(err.get("type", ""))
             msg = str(err.get("msg", "invalid value")).removeprefix("Value error, ")
             if typ == "extra_forbidden":
@@ -665,7 +643,7 @@ def parse_study(
             line = locate_key(text, loc) if text is not None else None
             where = f"line {line}: " if line else ""
             quiet = typ in ("missing", "extra_forbidden") or not loc
-            got = "" if quiet else f" (got {_short(value)})"
+            got = "" if quiet else f" (got {short_repr(value)})"
             rows.append(f"{where}{key}: {msg}{got}")
             if not first:
                 first = {"key": key, "line": line, "value": value, "expected": msg}
@@ -724,11 +702,6 @@ def _inner_model(annotation: Any) -> Any:
         if found is not None:
             return found
     return None
-
-
-def _short(value: Any) -> str:
-    s = repr(value)
-    return s if len(s) <= 80 else s[:77] + "..."
 
 
 _MODEL_SUFFIXES = (".fmu", ".json", ".toml", ".py")
@@ -901,7 +874,7 @@ def _check_model_block(path: Path, text: str, data: Mapping[str, Any]) -> dict[s
     except pydantic.ValidationError as exc:
         err = exc.errors(include_url=False)[0]
         loc = tuple(err.get("loc", ()))
-        key = _loc_str(loc) or "<top level>"
+        key = loc_to_path(loc) or "<top level>"
         typ = str(err.get("type", ""))
         msg = str(err.get("msg", "")).removeprefix("Value error, ")
         if typ in _TYPE_HINTS:
