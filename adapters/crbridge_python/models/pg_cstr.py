@@ -15,31 +15,15 @@ open-loop unstable): :func:`steady_states` finds all of them.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from crbridge_python.model import ODEModel, Var, var
+from crbridge_python.model import ODEModel, var
+from crbridge_python.models.pg_kinetics import KINETIC_PARAMETERS, rate_constant, rate_constant_and_slope
 
 __all__ = ["KINETIC_PARAMETERS", "PGCSTR", "SteadyState", "rate_constant", "steady_states"]
-
-#: Kinetic and physical parameters shared by the PG reactors (cases.json ``pg_cstr.parameters``).
-KINETIC_PARAMETERS: tuple[Var, ...] = (
-    var("k0", "m3/(kmol h)", 3.294e26, 0.0, description="pre-exponential factor"),
-    var("E", "kJ/kmol", 155600.0, 0.0, description="activation energy"),
-    var("R", "kJ/(kmol K)", 8.314, 0.0, description="gas constant"),
-    var("dH", "kJ/kmol", -90000.0, description="heat of reaction (negative: exothermic)"),
-    var("q0", "m3/h", 2.556, 0.0, description="volumetric flow of the organic feed"),
-    var("cP", "kJ/(m3 K)", 3558.0, 0.0, description="volumetric heat capacity"),
-)
-
-
-def rate_constant(T: float | np.ndarray, k0: float, E: float, R: float) -> float | np.ndarray:
-    """Arrhenius rate constant ``k(T) = k0 exp(-E / (R (T + 273.2)))``, m3/(kmol h); ``T`` in degC."""
-    return k0 * np.exp(-E / (R * (T + 273.2)))
-
 
 class PGCSTR(ODEModel):
     """The propylene-glycol CSTR of docs/models.md section 1 (time in minutes).
@@ -49,7 +33,8 @@ class PGCSTR(ODEModel):
     V : float
         Reactor volume, m3 (default 1.135; tunable).
     k0, E, R, dH, q0, cP
-        Kinetics and physical properties, see :data:`KINETIC_PARAMETERS`.
+        Kinetics and physical properties, see
+        :data:`crbridge_python.models.pg_kinetics.KINETIC_PARAMETERS`.
     """
 
     inputs = (
@@ -85,7 +70,7 @@ class PGCSTR(ODEModel):
         qw, F_PO, T0 = u[0], u[1], u[2]
         V, cP = self.V, self.cP
         q = self.q0 + qw
-        k = self.k0 * math.exp(-self.E / (self.R * (T + 273.2)))
+        k, _ = rate_constant_and_slope(T, self.k0, self.E, self.R)
         r = k * C * C
         return np.array(
             [
@@ -105,9 +90,7 @@ class PGCSTR(ODEModel):
         qw, _F_PO, T0 = u[0], u[1], u[2]
         V, cP, mdH = self.V, self.cP, -self.dH
         q = self.q0 + qw
-        Tk = T + 273.2
-        k = self.k0 * math.exp(-self.E / (self.R * Tk))
-        dk = k * self.E / (self.R * Tk * Tk)
+        k, dk = rate_constant_and_slope(T, self.k0, self.E, self.R)
         a = np.array(
             [
                 [(-q / V - 2.0 * k * C) / 60.0, -dk * C * C / 60.0],

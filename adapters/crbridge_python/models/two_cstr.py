@@ -1,6 +1,7 @@
 """Two propylene-glycol CSTRs in series (docs/models.md section 2).
 
-Same kinetics and physical properties as :mod:`crbridge_python.models.pg_cstr`. Each reactor is
+Same kinetics and physical properties as :mod:`crbridge_python.models.pg_cstr`
+(:mod:`crbridge_python.models.pg_kinetics`). Each reactor is
 14 ft3 at 85 % liquid (V1 = V2 = 0.336970 m3). The organic feed (F_PO in q0, temperature T0) and
 water qw1 enter reactor 1; its effluent (q1 = q0 + qw1) and water qw2 enter reactor 2
 (q2 = q1 + qw2). Time in minutes::
@@ -16,14 +17,13 @@ The nominal initial guess (C1 = 0.3, T1 = 80, C2 = 0.05, T2 = 80) leads to the h
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from crbridge_python.model import ODEModel
 from crbridge_python.model import var as _var
-from crbridge_python.models.pg_cstr import KINETIC_PARAMETERS
+from crbridge_python.models.pg_kinetics import KINETIC_PARAMETERS, rate_constant_and_slope
 
 __all__ = ["REACTOR_VOLUME_M3", "TwoCSTR"]
 
@@ -76,9 +76,7 @@ class TwoCSTR(ODEModel):
     cP: float
 
     def _k(self, T: float) -> tuple[float, float]:
-        Tk = T + 273.2
-        k = self.k0 * math.exp(-self.E / (self.R * Tk))
-        return k, k * self.E / (self.R * Tk * Tk)
+        return rate_constant_and_slope(T, self.k0, self.E, self.R)
 
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Time derivatives per minute, order ``[C1, T1, C2, T2]``."""
