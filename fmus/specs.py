@@ -274,4 +274,40 @@ _FAULTY = ModelSpec(
     ),
 )
 
-MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG, _TWO, _COLUMN, _FAULTY)}
+N_STREAMS = 3
+
+_MIXER = ModelSpec(
+    name="mixer",
+    description=(
+        "Blender of 3 liquid streams into a mixing tank (crbridge docs/fmus.md, the FMU with array inputs): "
+        "inputs F (flows, m3/min) and T (temperatures, degC), FMI 3.0 arrays of 3 (FMI 2.0 scalars F[1].."
+        "F[3], T[1]..T[3]). F_out = sum F_i, T_mix = sum F_i T_i / F_out, dTm/dt = F_out (T_mix - Tm) / V, "
+        "T_out = Tm. Time in minutes. Analytic directional derivatives. Co-Simulation: fixed-step RK4, "
+        "internal step <= 0.01 min."
+    ),
+    source="model_mixer.c",
+    defines={"N_STREAMS": str(N_STREAMS)},
+    stop_time=20.0,
+    variables=(
+        TIME,
+        Var("F", "input", (1.0, 0.5, 0.25), "m3/min", "stream flows", size=N_STREAMS, min=0.0),
+        Var(
+            "T",
+            "input",
+            (20.0, 60.0, 90.0),
+            "degC",
+            "stream temperatures",
+            size=N_STREAMS,
+            min=-50.0,
+            max=200.0,
+        ),
+        Var("V", "parameter", 2.0, "m3", "liquid volume of the mixing tank (fixed)"),
+        Var("Tm", "state", 40.0, "degC", "mixing-tank temperature"),
+        Var("der(Tm)", "derivative", unit="degC/min", derivative_of="Tm"),
+        Var("F_out", "output", unit="m3/min", description="total flow sum F_i"),
+        Var("T_mix", "output", unit="degC", description="mixed inlet temperature sum F_i T_i / F_out"),
+        Var("T_out", "output", unit="degC", description="tank (outlet) temperature Tm"),
+    ),
+)
+
+MODELS: dict[str, ModelSpec] = {s.name: s for s in (_PG, _TWO, _COLUMN, _FAULTY, _MIXER)}

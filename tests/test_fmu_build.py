@@ -25,7 +25,7 @@ from fmpy.fmi1 import FMICallException
 
 from crbridge.errors import FMUError
 
-MODELS = ("pg_cstr", "two_cstr", "column", "faulty")
+MODELS = ("pg_cstr", "two_cstr", "column", "faulty", "mixer")
 VERSIONS = (2, 3)
 _P = ctypes.POINTER(ctypes.c_double)
 
@@ -586,7 +586,7 @@ def test_variable_names_and_nominal_values_equal_the_python_model(
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty"])
+@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty", "mixer"])
 def test_directional_derivatives_match_finite_differences(
     build_project_fmu: Callable[[str, int], Path], handle: Callable[..., Handle], name: str, version: int
 ) -> None:
@@ -983,11 +983,11 @@ def test_docs_examples_run(
     for block in blocks:
         exec(compile(block, str(DOC), "exec"), {})
     out = capsys.readouterr().out
-    assert "['column', 'faulty', 'pg_cstr', 'two_cstr']" in out
+    assert "['column', 'faulty', 'mixer', 'pg_cstr', 'two_cstr']" in out
     assert "82.47" in out
 
 
-@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty"])
+@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column", "faulty", "mixer"])
 def test_docs_value_reference_table_matches_the_fmus(
     build_project_fmu: Callable[[str, int], Path], name: str
 ) -> None:

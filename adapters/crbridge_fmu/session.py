@@ -233,6 +233,17 @@ class FMUSession(Session):
         except TypeError:
             msg = f"variable names are strings, got {name!r}"
             raise UnknownVariableError(msg, variable=name, matches=[]) from None
+        # a whole array (FMI 3.0 array, or the scalars x[1].. of FMI 2.0): crbridge works per element
+        members = self.model.arrays.get(name) or [n for n in self.model.elements if n.startswith(f"{name}[")]
+        if members:
+            shown = ", ".join(members[:4]) + (f", ... {members[-1]}" if len(members) > 4 else "")
+            msg = (
+                f"{name!r} of FMU {self.model.folder.source.name} is an array of {len(members)} elements; "
+                f"crbridge addresses array elements one by one: {shown}"
+            )
+            raise UnknownVariableError(
+                msg, variable=name, matches=members, file=str(self.model.folder.source)
+            )
         matches = close_matches(name, self.model.elements)
         hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
         msg = f"FMU {self.model.folder.source.name} has no variable {name!r}{hint}"
