@@ -156,28 +156,10 @@ def test_python_column_heuristic_vs_identified() -> None:
     assert (cmp["tau_ratio"] < 0.1).all()
 
 
-COLUMN_HOLDUPS = {
-    "column": {
-        "kind": "column",
-        "tray_holdup_m3": "Mvol[*]",
-        "tray_liquid_flow_m3_per_min": "Lvol[*]",
-        "diameter_m": "D_c",
-        "weir_length_m": "l_w",
-        "weir_height_m": "h_w",
-        "n_trays": "N",
-        "feed_tray": "NF",
-        "condenser_holdup_m3": {"var": "M_D", "factor": 1 / 40.0},
-        "reboiler_holdup_m3": {"var": "M_B", "factor": 1 / 40.0},
-        "condenser_flow_m3_per_min": {"var": "V", "factor": 1 / 40.0},
-        "reboiler_flow_m3_per_min": {"var": "Lvol[1]", "factor": 1.0},
-    }
-}
-
-
 def test_column_fmu_heuristic_vs_identified(build_project_fmu: Callable[[str, int], Path]) -> None:
     path = build_project_fmu("column", 2)
     inputs, outputs = ["L", "V", "F", "zF"], ["xD_out", "xB_out"]
-    with crbridge.open_model(str(path), adapter="fmu", holdups=COLUMN_HOLDUPS) as s:
+    with crbridge.open_model(str(path), adapter="fmu", holdups="bundled") as s:
         res = crbridge.run_study(
             {
                 "model": str(path),

@@ -26,27 +26,6 @@ STUDY: dict[str, Any] = {
 W = np.concatenate(([0.0], np.logspace(-3, 0, 60)))  # w = 0 first: the steady-state end
 
 
-#: How the column FMU's variables map to its ColumnHoldup (docs/models.md section 3): volumes and flows
-#: per tray, hardware parameters, drum holdups in kmol / rho, drum throughputs L + D = V and L_1.
-RHO = 40.0  # kmol/m3, docs/models.md section 3
-FMU_HOLDUPS = {
-    "column": {
-        "kind": "column",
-        "tray_holdup_m3": "Mvol[*]",
-        "tray_liquid_flow_m3_per_min": "Lvol[*]",
-        "diameter_m": "D_c",
-        "weir_length_m": "l_w",
-        "weir_height_m": "h_w",
-        "n_trays": "N",
-        "feed_tray": "NF",
-        "condenser_holdup_m3": {"var": "M_D", "factor": 1 / RHO},
-        "reboiler_holdup_m3": {"var": "M_B", "factor": 1 / RHO},
-        "condenser_flow_m3_per_min": {"var": "V", "factor": 1 / RHO},
-        "reboiler_flow_m3_per_min": {"var": "Lvol[1]", "factor": 1.0},
-    }
-}
-
-
 def _pipeline(model: str, adapter: str, **options: Any) -> dict[str, Any]:
     study = {**STUDY, "model": model, "adapter": adapter}
     if options:
@@ -130,7 +109,7 @@ def test_python_column_pipeline() -> None:
 @pytest.mark.parametrize("fmi_version", [2, 3])
 def test_fmu_column_pipeline(build_project_fmu: Callable[[str, int], Path], fmi_version: int) -> None:
     path = build_project_fmu("column", fmi_version)
-    run = _pipeline(str(path), "fmu", holdups=FMU_HOLDUPS)
+    run = _pipeline(str(path), "fmu", holdups="bundled")  # the adapter's mapping (docs/models.md)
     _check(run)
     # the FMU and the Python model follow one specification: same plant, same maps
     ref = _pipeline("column", "python")
