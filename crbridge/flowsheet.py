@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -489,49 +489,40 @@ class Flowsheet:
         return part, var
 
     def _resolve_output(self, name: str, what: str) -> str:
-        split = self._split(name, what)
-        if split is not None:
-            part, var = split
-            outs = list(self.parts[part].outputs)
-            if var not in outs:
-                matches = close_matches(var, outs)
-                hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
-                msg = f"{what}: part {part!r} has no output {var!r}{hint} (outputs: {outs})"
-                raise FlowsheetError(msg, part=part, variable=name, matches=matches)
-            return name
-        owners = [p for p, m in self.parts.items() if name in m.outputs]
-        if len(owners) == 1:
-            return f"{owners[0]}.{name}"
-        if owners:
-            msg = f"{what}: several parts have an output {name!r} ({owners}); write it as 'part.{name}'"
-            raise FlowsheetError(msg, variable=name, parts=owners)
-        all_outs = [f"{p}.{o}" for p, m in self.parts.items() for o in m.outputs]
-        matches = close_matches(name, [*all_outs, *(o for m in self.parts.values() for o in m.outputs)])
-        hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
-        msg = f"{what}: no part has an output {name!r}{hint} (outputs: {all_outs})"
-        raise FlowsheetError(msg, variable=name, matches=matches)
+        return self._resolve(name, what, "output")
 
     def _resolve_input(self, name: str, what: str) -> str:
+        return self._resolve(name, what, "input")
+
+    def _resolve(self, name: str, what: str, side: Literal["input", "output"]) -> str:
+        """``"part.var"`` for a part input or output given as ``"part.var"`` or a bare name owned by
+        exactly one part; a :class:`FlowsheetError` with close matches otherwise."""
+
+        def names(m: Any) -> list[str]:
+            return list(m.outputs if side == "output" else m.inputs)
+
         split = self._split(name, what)
         if split is not None:
             part, var = split
-            ins = list(self.parts[part].inputs)
-            if var not in ins:
-                matches = close_matches(var, ins)
+            own = names(self.parts[part])
+            if var not in own:
+                matches = close_matches(var, own)
                 hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
-                msg = f"{what}: part {part!r} has no input {var!r}{hint} (inputs: {ins})"
+                msg = f"{what}: part {part!r} has no {side} {var!r}{hint} ({side}s: {own})"
                 raise FlowsheetError(msg, part=part, variable=name, matches=matches)
             return name
-        owners = [p for p, m in self.parts.items() if name in m.inputs]
+        owners = [p for p, m in self.parts.items() if name in names(m)]
         if len(owners) == 1:
             return f"{owners[0]}.{name}"
-        all_ins = [f"{p}.{i}" for p, m in self.parts.items() for i in m.inputs]
         if owners:
-            msg = f"{what}: several parts have an input {name!r} ({owners}); write it as 'part.{name}'"
+            msg = f"{what}: several parts have an {side} {name!r} ({owners}); write it as 'part.{name}'"
             raise FlowsheetError(msg, variable=name, parts=owners)
-        matches = close_matches(name, all_ins)
+        qualified = [f"{p}.{v}" for p, m in self.parts.items() for v in names(m)]
+        # an unknown output is matched against the bare output names too, as before the merge
+        bare = [v for m in self.parts.values() for v in names(m)] if side == "output" else []
+        matches = close_matches(name, [*qualified, *bare])
         hint = f"; did you mean {', '.join(map(repr, matches))}?" if matches else ""
-        msg = f"{what}: no part has an input {name!r}{hint} (inputs: {all_ins})"
+        msg = f"{what}: no part has an {side} {name!r}{hint} ({side}s: {qualified})"
         raise FlowsheetError(msg, variable=name, matches=matches)
 
     def _resolve_external(self, name: str, connected: set[str]) -> list[str]:
