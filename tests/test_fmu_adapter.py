@@ -718,3 +718,52 @@ def test_fmi2_log_messages_reach_the_session_that_sent_them(
         with pytest.raises(FMUError, match="T_out is calculated"):  # formatted by fmpy's proxy
             a.raw.set_f64(vr_array([a.model.elements["T_out"].vr]), 1, np.array([1.0]))
         assert not any("T_out" in m for m in b.raw.log)
+
+
+# --- declared state bounds ------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("version", [2, 3])
+@pytest.mark.parametrize("name", ["pg_cstr", "two_cstr", "column"])
+def test_state_bounds_are_those_of_the_python_model(
+    adapter: FMUAdapter, build_project_fmu: Any, extract_dir: str, name: str, version: int
+) -> None:
+    from crbridge_python import models
+
+    model = {"pg_cstr": models.PGCSTR, "two_cstr": models.TwoCSTR, "column": models.Column}[name]()
+    with adapter.open(build_project_fmu(name, version), interface="me", extract_dir=extract_dir) as s:
+        got = {v.name: (v.lower, v.upper) for v in s.variables() if v.causality is Causality.STATE}
+    assert got == {v.name: (v.lower, v.upper) for v in model.states}
+    assert any(np.isfinite(lo) for lo, _ in got.values())  # C >= 0, x in [0, 1], M >= 0 ...
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_root_outside_declared_state_bounds_is_rejected(
+    adapter: FMUAdapter, build_project_fmu: Any, extract_dir: str, version: int, cases: dict[str, Any]
+) -> None:
+    """From C < 0 Newton lands on a root with C = -0.049 kmol/m3 (no steady state): rejected."""
+    from scipy.optimize import fsolve
+
+    path = build_project_fmu("pg_cstr", version)
+    x0 = [-0.05, 84.0]
+    # the spurious root is a root of the equations (written out in this file), so only the
+    # declared bound C >= 0 can reject it
+    p = cases["pg_cstr"]["parameters"]
+    u = (p["qw_m3_per_h"], p["F_PO_kmol_per_h"], p["T0_degC"])
+    x_bad = fsolve(lambda z: pg_rhs(p, z[0], z[1], *u), x0, xtol=1e-13)
+    assert x_bad[0] < -0.04
+    assert np.max(np.abs(pg_rhs(p, x_bad[0], x_bad[1], *u))) < 1e-12
+    # with the integration fallback: the physical steady state
+    with adapter.open(path, interface="me", extract_dir=extract_dir, x0=x0) as s:
+        info = s.solve()
+        values = s.get_values(["C", "T_out"])
+    assert info.converged, info.message
+    assert info.method == "integrate+hybr"
+    assert values["C"] > 0.0
+    assert values["T_out"] == pytest.approx(82.4669, abs=1e-3)  # docs/models.md section 1
+    # without it: no convergence, a message naming the state and its value, state left at the start
+    with adapter.open(path, interface="me", extract_dir=extract_dir, x0=x0, integrate_fallback=False) as s:
+        info = s.solve()
+        assert not info.converged
+        assert f"outside the declared bounds of the states {{'C': {x_bad[0]:.4f}" in info.message
+        assert s.get_values(["C", "T"]) == {"C": x0[0], "T": x0[1]}

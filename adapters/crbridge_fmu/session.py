@@ -523,20 +523,42 @@ class FMUSession(Session):
                 its += 1
             return z, r, its, msg
 
-        z, r, its, msg = newton(x0 / s)
+        # declared state bounds (min/max in the XML): a root outside them (C < 0 kmol/m3 ...) is no
+        # steady state; it is rejected and the next method (time integration) is tried
+        lower = np.array([e.lower for e in self.model.states], dtype=float)
+        upper = np.array([e.upper for e in self.model.states], dtype=float)
+        rejected: list[str] = []
+
+        def attempt(z_start: np.ndarray, how: str) -> tuple[np.ndarray, float, int, str]:
+            z, r, its, msg = newton(z_start)
+            if r <= tol:
+                xs = z * s
+                outside = (xs < lower) | (xs > upper)
+                if outside.any():
+                    bad = {
+                        e.name: float(v) for e, v, o in zip(self.model.states, xs, outside, strict=True) if o
+                    }
+                    text = f"{how} found a root outside the declared bounds of the states {bad}; rejected"
+                    rejected.append(text)
+                    return z_start, np.inf, its, text
+            return z, r, its, msg
+
+        z, r, its, msg = attempt(x0 / s, "hybr")
         method = "hybr"
         if not r <= tol and self.options.integrate_fallback:
             z_int = self._integrate_to_steady(x0, s, check_time)
             if z_int is not None:
-                z2, r2, its2, msg2 = newton(z_int)
+                z2, r2, its2, msg2 = attempt(z_int, "integrate+hybr")
                 its += its2
-                if r2 < r:
+                if r2 < r or (not np.isfinite(r) and not np.isfinite(r2)):
                     z, r, msg = z2, r2, msg2
                 method = "integrate+hybr"
         converged = bool(r <= tol)
         x = z * s if np.all(np.isfinite(z)) else x0
         if not converged and not np.isfinite(r):
             x = x0
+        if not converged and rejected:
+            msg = "; ".join(rejected)
         self.raw.set_x(x)
         f = self.raw.get_dx()
         self._x = x.copy()
