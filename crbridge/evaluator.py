@@ -354,16 +354,18 @@ class EvaluatorConfig:
         Frequency grid for ``w_saturation`` (rad per model time unit).
     isolate
         ``False``, ``"session"`` or ``"evaluation"`` (see :class:`Evaluator`); ``True`` means
-        ``"session"``, ``None`` ``"session"`` for FMUs and ``False`` otherwise.
+        ``"session"``, ``None`` the study's ``execution.isolate``, else ``"session"`` for FMUs and
+        ``False`` otherwise.
     call_timeout
-        Seconds per simulator call (``"session"``) or per evaluation (``"evaluation"``).
+        Seconds per simulator call (``"session"``) or per evaluation (``"evaluation"``); ``None``:
+        the study's ``execution.call_timeout``.
     """
 
     study: Mapping[str, Any]
     report: tuple[str, ...] = ()
     w: tuple[float, ...] = tuple(np.logspace(-4, 2, 121).tolist())
     isolate: bool | str | None = None
-    call_timeout: float = 120.0
+    call_timeout: float | None = None
 
     def key(self) -> str:
         """Stable hash of the configuration (worker caches)."""
@@ -408,9 +410,12 @@ class Evaluator:
         a per-call timeout. ``"evaluation"``: the whole evaluation (study and metrics) runs in one
         worker process, one pipe round trip per design and a timeout per evaluation (cheaper for
         fast models; the session is then not reachable from this process). ``False``: in this
-        process. ``None`` (default): ``"session"`` for FMUs, ``False`` otherwise.
+        process. ``None`` (default): the study's ``[execution]`` section decides
+        (``study.execution.isolate = true`` means ``"session"``), and otherwise ``"session"`` for
+        FMUs, ``False`` for every other adapter.
     call_timeout
         Seconds allowed per simulator call (``"session"``) or per evaluation (``"evaluation"``).
+        ``None`` (default): the study's ``execution.call_timeout`` (60 s unless the study sets it).
     cache
         Return repeated designs from a cache keyed by design, study and model hash.
 
@@ -440,7 +445,7 @@ class Evaluator:
         report: Sequence[str] = (),
         w: Sequence[float] | np.ndarray | None = None,
         isolate: bool | str | None = None,
-        call_timeout: float = 120.0,
+        call_timeout: float | None = None,
         cache: bool = True,
     ) -> None:
         study = study if isinstance(study, Study) else Study.from_dict(study)
@@ -459,6 +464,8 @@ class Evaluator:
             msg = f"w must be a non-empty 1-D array of positive frequencies, got {w!r}"
             raise ValidationError(msg, key="w", value=w, expected="positive frequencies (rad/time unit)")
         self.w = np.unique(grid)
+        if call_timeout is None:
+            call_timeout = study.execution.call_timeout
         if not call_timeout > 0:
             msg = f"call_timeout must be a positive number of seconds, got {call_timeout!r}"
             raise ValidationError(msg, key="call_timeout", value=call_timeout, expected="> 0 s")
@@ -468,7 +475,7 @@ class Evaluator:
         self.stats = _Stats()
         self.adapter_name = self._adapter_name()
         if isolate is None:
-            isolate = "session" if self.adapter_name == "fmu" else False
+            isolate = "session" if study.execution.isolate or self.adapter_name == "fmu" else False
         if isolate is True:
             isolate = "session"
         if isolate not in (False, "session", "evaluation"):

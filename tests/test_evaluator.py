@@ -624,3 +624,24 @@ def test_fmu_path_matches_the_python_adapter(pg_cstr_fmu2: Path) -> None:
     pd.testing.assert_frame_equal(a[cols], d[cols], check_exact=True)
     with pytest.raises(ValidationError, match="isolate"):
         Evaluator(pg_study(), isolate="thread")
+
+
+def test_isolate_and_call_timeout_default_to_the_study_execution_section() -> None:
+    from crbridge.isolation import IsolatedSession
+
+    plain = Evaluator(pg_study())
+    assert plain.isolation is False
+    assert plain.call_timeout == crbridge.Study.from_dict(pg_study()).execution.call_timeout
+    ev = Evaluator(pg_study(execution={"isolate": True, "call_timeout": 7.5}))
+    try:
+        assert ev.isolation == "session"
+        assert ev.call_timeout == 7.5
+        assert isinstance(ev.session, IsolatedSession)
+        assert ev.config().call_timeout == 7.5
+    finally:
+        ev.close()
+    # explicit arguments win over the study
+    study = pg_study(execution={"isolate": True, "call_timeout": 7.5})
+    local = Evaluator(study, isolate=False, call_timeout=3.0)
+    assert local.isolation is False
+    assert local.call_timeout == 3.0
