@@ -64,7 +64,7 @@ _PUBLIC: dict[str, str] = {
     "compare_dynamics": "crbridge.identify",
     # optimisation (issue 8)
     "Evaluator": "crbridge.evaluator",
-    "sweep": "crbridge.evaluator",
+    "sweep": "crbridge.sweeps",
     # closed-loop verification (issue 10; METHODS.md sections 8, 10)
     "closed_loop": "crbridge.verify",
     "verify_pairing": "crbridge.verify",

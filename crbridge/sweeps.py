@@ -1,0 +1,235 @@
+"""Sweeps: many designs through an :class:`~crbridge.evaluator.Evaluator`, with a durable store.
+
+:func:`sweep` evaluates designs (a list, a DataFrame or a grid) in this process, on a process pool
+or on a Dask cluster (``distributed.Client.get_executor()``) and returns a DataFrame; a failing
+design is recorded with its error and never stops the sweep. Each worker process keeps one warm
+evaluator per configuration (:func:`clear_worker_cache` releases them). With ``store`` every
+finished chunk is appended to a JSON-lines file, so an interrupted sweep resumes where it stopped.
+The metrics are those of :mod:`crbridge.evaluator` (METHODS.md section 7); see docs/optimisation.md.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import Executor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from crbridge.errors import ValidationError
+from crbridge.evaluator import Evaluator, EvaluatorConfig, _clean_design
+from crbridge.study import Study
+
+__all__ = ["clear_worker_cache", "sweep"]
+
+_WORKER_EVALUATORS: dict[str, Evaluator] = {}
+
+
+def clear_worker_cache() -> None:
+    """Close and forget the evaluators a process keeps between sweep chunks (worker side)."""
+    for ev in _WORKER_EVALUATORS.values():
+        ev.close()
+    _WORKER_EVALUATORS.clear()
+
+
+def _designs(
+    designs: Iterable[Mapping[str, float]] | Mapping[str, Sequence[float]] | pd.DataFrame,
+) -> list[dict[str, float]]:
+    if isinstance(designs, pd.DataFrame):
+        return [_clean_design(row.to_dict(), f"designs row {i!r}") for i, row in designs.iterrows()]
+    if isinstance(designs, Mapping):  # a grid: every combination of the listed values
+        names = [str(n) for n in designs]
+        values = []
+        for n in designs:
+            try:
+                values.append([float(v) for v in np.atleast_1d(np.asarray(designs[n], dtype=float))])
+            except (TypeError, ValueError):
+                msg = f"grid values of {n!r} are {designs[n]!r}; expected a list of numbers"
+                raise ValidationError(msg, key=str(n), value=designs[n], expected="list of floats") from None
+        return [dict(zip(names, combo, strict=True)) for combo in itertools.product(*values)]
+    if isinstance(designs, str | bytes):
+        msg = f"designs is {designs!r}; expected a list of dicts, a DataFrame or a grid dict"
+        raise ValidationError(msg, key="designs", value=designs)
+    return [_clean_design(d, f"designs[{i}]") for i, d in enumerate(designs)]
+
+
+def _error_text(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}"
+
+
+def _run_chunk(evaluator: Evaluator, designs: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """Evaluate a chunk from the freshly opened state, recording failures instead of raising.
+
+    Each row is the metrics dict with ``error = ""``, or ``{"error": "<Type>: <message>"}``.
+    """
+    evaluator.rewind()  # every chunk starts from the same state: chunking never changes results
+    rows: list[dict[str, Any]] = []
+    for design in designs:
+        try:
+            metrics = evaluator._compute(design)
+            rows.append({**metrics, "error": ""})
+        except Exception as err:  # recorded against this design; the sweep goes on
+            rows.append({"error": _error_text(err)})
+            evaluator.reset()  # the session may be in any state after a failure
+    return rows
+
+
+def _worker_chunk(config: EvaluatorConfig, designs: list[dict[str, float]]) -> list[dict[str, Any]]:
+    """Worker side of :func:`sweep`: one warm evaluator per configuration and process."""
+    key = config.key()
+    ev = _WORKER_EVALUATORS.get(key)
+    if ev is None:
+        ev = _WORKER_EVALUATORS[key] = Evaluator.from_config(config, cache=False)
+    return _run_chunk(ev, designs)
+
+
+def _store_rows(path: Path) -> dict[str, dict[str, Any]]:
+    done: dict[str, dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    with path.open(encoding="utf-8") as fh:
+        for lineno, line in enumerate(fh, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+                done[str(rec["key"])] = dict(rec["row"])
+            except (json.JSONDecodeError, KeyError, TypeError):
+                if not line.endswith("\n"):  # a line cut short by an interruption: recomputed
+                    continue
+                msg = f"sweep store {path} line {lineno} is not a sweep record: {line[:80]!r}"
+                raise ValidationError(msg, file=path, key=f"line {lineno}") from None
+    return done
+
+
+def _append_rows(path: Path, records: list[tuple[str, dict[str, Any]]]) -> None:
+    with path.open("a", encoding="utf-8") as fh:
+        for key, row in records:
+            fh.write(json.dumps({"key": key, "row": row}, allow_nan=True, default=str) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def sweep(
+    evaluator: Evaluator | Study | Mapping[str, Any],
+    designs: Iterable[Mapping[str, float]] | Mapping[str, Sequence[float]] | pd.DataFrame,
+    *,
+    executor: Executor | None = None,
+    chunk_size: int = 16,
+    store: str | Path | None = None,
+    progress: bool = False,
+    **options: Any,
+) -> pd.DataFrame:
+    """Evaluate many designs; return one row per design (inputs, metrics, ``error``).
+
+    Parameters
+    ----------
+    evaluator
+        An :class:`Evaluator`, or a study (then ``options`` build the evaluator).
+    designs
+        A list of ``{parameter: value}`` dicts, a DataFrame (one design per row, columns are
+        parameter names), or a grid ``{parameter: [values]}`` (every combination, the last name
+        varying fastest).
+    executor
+        ``None`` (in this process), a ``ProcessPoolExecutor``, or Dask's
+        ``distributed.Client.get_executor()``. Each worker process keeps its own warm evaluator.
+    chunk_size
+        Designs per task. Every chunk starts from the freshly opened model state
+        (:meth:`Evaluator.rewind`) and warm-starts within itself, in-process and in workers alike,
+        so the results are identical whatever the executor.
+    store
+        A JSON-lines file: every finished chunk's rows are appended (flushed and fsync'ed) as they
+        arrive, and a sweep given an existing store reads the designs already done from it and
+        evaluates only the others (resume after an interruption).
+    progress
+        Show a tqdm progress bar (per chunk).
+    **options
+        :class:`Evaluator` keyword options when ``evaluator`` is a study.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Designs in the given order; ``error`` is empty for a good design and names the exception
+        and its message for a failed one (its metric columns are NaN); ``cached`` is true for a
+        design taken from the evaluator's cache, the store or an earlier row of the same sweep.
+        Each distinct design is computed once.
+    """
+    ev = evaluator if isinstance(evaluator, Evaluator) else Evaluator(evaluator, **options)
+    if options and isinstance(evaluator, Evaluator):
+        msg = f"Evaluator options {sorted(options)} were given together with an Evaluator; set them on it"
+        raise ValidationError(msg, key=sorted(options)[0])
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        msg = f"chunk_size must be an integer >= 1, got {chunk_size!r}"
+        raise ValidationError(msg, key="chunk_size", value=chunk_size, expected=">= 1")
+    items = _designs(designs)
+    keys = [ev.cache_key(d) for d in items]
+    path = Path(store) if store is not None else None
+    known: dict[str, dict[str, Any]] = {}
+    if path is not None:
+        known.update(_store_rows(path))
+    if ev.use_cache:
+        known.update({k: {**m, "error": ""} for k, m in ev._cache.items() if k in set(keys)})
+    todo: list[int] = []  # index of the first occurrence of every design still to compute
+    seen: set[str] = set()
+    for i, k in enumerate(keys):
+        if k not in known and k not in seen:
+            seen.add(k)
+            todo.append(i)
+    chunks = [todo[i : i + chunk_size] for i in range(0, len(todo), chunk_size)]
+    from tqdm.auto import tqdm
+
+    computed: dict[str, dict[str, Any]] = {}
+    bar = tqdm(total=len(todo), disable=not progress, desc="sweep", unit="design")
+
+    def collect(chunk: list[int], rows: list[dict[str, Any]]) -> None:
+        records = []
+        for i, row in zip(chunk, rows, strict=True):
+            computed[keys[i]] = row
+            records.append((keys[i], row))
+            if not row["error"]:
+                ev.stats.misses += 1
+                if executor is not None:  # in-process evaluations count themselves
+                    ev.stats.evaluations["model"] += int(row.get("model_evaluations", 0))
+                if ev.use_cache:
+                    ev._cache[keys[i]] = {k: v for k, v in row.items() if k != "error"}
+        if path is not None:
+            _append_rows(path, records)
+        bar.update(len(chunk))
+
+    try:
+        if executor is None:
+            for chunk in chunks:
+                collect(chunk, _run_chunk(ev, [items[i] for i in chunk]))
+        else:
+            config = ev.config()
+            futures = [executor.submit(_worker_chunk, config, [items[i] for i in c]) for c in chunks]
+            for fut, chunk in zip(futures, chunks, strict=True):
+                try:
+                    rows = fut.result()
+                except Exception as err:  # the worker died (not the design): say so per design
+                    rows = [{"error": f"worker failed: {_error_text(err)}"} for _ in chunk]
+                collect(chunk, rows)
+    finally:
+        bar.close()
+    out_rows: list[dict[str, Any]] = []
+    first: set[str] = set()
+    for design, k in zip(items, keys, strict=True):
+        if k in computed and k not in first:
+            row, cached = computed[k], False
+        else:
+            row, cached = (computed.get(k) or known[k]), True
+            if not row.get("error"):
+                ev.stats.hits += 1
+        first.add(k)
+        out_rows.append({**design, **row, "cached": cached})
+    frame = pd.DataFrame(out_rows)
+    if "error" not in frame:
+        frame["error"] = pd.Series(dtype=str)
+    frame.attrs["chunk_size"] = chunk_size
+    frame.attrs["executor"] = type(executor).__name__ if executor is not None else "in-process"
+    return frame
