@@ -16,7 +16,8 @@ with an analytic Jacobian start with a damped Newton iteration).
 METHODS.md sections 3 and 4.
 
 The hot path (``set_array`` / ``solve`` / ``get_array``) uses precomputed name -> index plans and
-plain numpy arrays: a warm-started solve of the PG CSTR costs a few tens of microseconds.
+plain numpy arrays: a warm-started solve of the PG CSTR costs a few tens of microseconds. The
+solver methods themselves are in :mod:`crbridge_python.solver`.
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ from crbridge.errors import (
     close_matches,
 )
 from crbridge_python.model import ExplicitModel, PythonModel, ResidualModel
+from crbridge_python.solver import Diverged, SolveTimeout, central_differences, integrate_to_steady, root_step
 
 __all__ = ["BUNDLED_MODELS", "PythonAdapter", "PythonJacobian", "PythonOptions", "PythonSession"]
 
@@ -161,14 +163,6 @@ class PythonJacobian(Jacobian):
     """
 
     method: str = ""
-
-
-class _Timeout(Exception):
-    pass
-
-
-class _Diverged(Exception):
-    pass
 
 
 def _resolve_ref(ref: Any) -> tuple[PythonModel | type[PythonModel] | None, str | None]:
@@ -589,7 +583,7 @@ class PythonSession(Session):
             nonlocal n_eval
             n_eval += 1
             if n_eval & 15 == 0 and time.perf_counter() > deadline:
-                raise _Timeout
+                raise SolveTimeout
             return model.f(x, u)
 
         jac: Callable[[np.ndarray], np.ndarray] | None = None
@@ -599,6 +593,7 @@ class PythonSession(Session):
                 return model.jac_f(x, u)[0]
 
         x0 = self._x.copy()
+        unit = self.time_unit
         ftol = self.options.ftol
         best_x, best_norm = x0, math.inf
         method = ""
@@ -633,13 +628,17 @@ class PythonSession(Session):
                         for method in self._methods:
                             try:
                                 if method == "integrate":
-                                    xs, its, message = self._integrate_to_steady(fun, jac, best_x, deadline)
+                                    xs, its, message = integrate_to_steady(
+                                        fun, jac, best_x, deadline, self.options, self._x_nominal, unit
+                                    )
                                 else:
-                                    xs, its, message = self._root(fun, jac, best_x, method)
-                            except _Diverged as exc:
+                                    xs, its, message = root_step(
+                                        fun, jac, best_x, method, self.options, self._x_nominal
+                                    )
+                            except Diverged as exc:
                                 message = str(exc)
                                 continue
-                            except _Timeout:
+                            except SolveTimeout:
                                 raise
                             except Exception as exc:
                                 raise self._model_error(exc, "the residuals") from exc
@@ -659,7 +658,7 @@ class PythonSession(Session):
                                 best_x, best_norm = xs, norm
                             if best_norm <= ftol:
                                 break
-        except _Timeout:
+        except SolveTimeout:
             msg = (
                 f"solve of {type(model).__name__} exceeded its timeout of "
                 f"{deadline - t_start:.3g} s (method {method!r}, {n_eval} evaluations) at inputs "
@@ -705,106 +704,6 @@ class PythonSession(Session):
                     info=info,
                 )
         return info
-
-    def _root(
-        self,
-        fun: Callable[[np.ndarray], np.ndarray],
-        jac: Callable[[np.ndarray], np.ndarray] | None,
-        x0: np.ndarray,
-        method: str,
-    ) -> tuple[np.ndarray, int, str]:
-        if method == "newton":
-            return self._newton(fun, jac, x0)
-        from scipy.optimize import root
-
-        opts: dict[str, Any]
-        if method == "hybr":
-            opts = {"xtol": self.options.xtol, "maxfev": self.options.max_evaluations}
-        elif method == "lm":
-            opts = {"xtol": self.options.xtol, "ftol": 1e-14, "maxiter": self.options.max_evaluations}
-        else:
-            opts = {"maxiter": self.options.max_evaluations, "fatol": self.options.ftol}
-        use_jac = jac if method in ("hybr", "lm") else None
-        sol = root(fun, x0, jac=use_jac, method=method, options=opts)
-        return np.asarray(sol.x, dtype=float), int(getattr(sol, "nit", 0) or 0), str(sol.message)
-
-    def _newton(
-        self,
-        fun: Callable[[np.ndarray], np.ndarray],
-        jac: Callable[[np.ndarray], np.ndarray] | None,
-        x0: np.ndarray,
-    ) -> tuple[np.ndarray, int, str]:
-        """Damped Newton iteration (monotone decrease of the residual's infinity norm).
-
-        Cheap for small models with an analytic Jacobian: no scipy call overhead. Returns the best
-        point reached; the caller checks it against ``ftol`` and falls back to the next method.
-        """
-        ftol = self.options.ftol
-        x = np.array(x0, dtype=float)
-        fx = np.asarray(fun(x), dtype=float)
-        norm = float(np.abs(fx).max())
-        it = 0
-        while it < 50:
-            if norm <= ftol:
-                return x, it, "newton converged"
-            it += 1
-            jx = jac(x) if jac is not None else self._fd(fun, x, self._x_nominal, self._nx)
-            try:
-                dx = np.linalg.solve(jx, -fx)
-            except np.linalg.LinAlgError:
-                return x, it, f"newton: singular Jacobian at residual norm {norm:.3g}"
-            if not np.isfinite(dx).all():
-                return x, it, f"newton: non-finite step at residual norm {norm:.3g}"
-            lam = 1.0
-            for _ in range(20):
-                xn = x + lam * dx
-                fn = np.asarray(fun(xn), dtype=float)
-                nn = float(np.abs(fn).max())
-                if nn < norm:  # NaN compares False: the step is halved
-                    break
-                lam *= 0.5
-            else:
-                return x, it, f"newton: line search failed at residual norm {norm:.3g}"
-            x, fx, norm = xn, fn, nn
-        return x, it, f"newton: 50 iterations, residual norm {norm:.3g}"
-
-    def _integrate_to_steady(
-        self,
-        fun: Callable[[np.ndarray], np.ndarray],
-        jac: Callable[[np.ndarray], np.ndarray] | None,
-        x0: np.ndarray,
-        deadline: float,
-    ) -> tuple[np.ndarray, int, str]:
-        from scipy.integrate import solve_ivp
-
-        x = np.array(x0, dtype=float)
-        horizon = self.options.integrate_horizon
-        steps = 0
-        message = ""
-        for _ in range(6):
-            sol = solve_ivp(
-                lambda _t, z: fun(z),
-                (0.0, horizon),
-                x,
-                method=self.options.ivp_method,
-                jac=(lambda _t, z: jac(z)) if jac is not None else None,
-                rtol=self.options.rtol,
-                atol=self.options.atol,
-            )
-            steps += int(sol.t.size)
-            if not sol.success or not np.all(np.isfinite(sol.y[:, -1])):
-                msg = f"time integration failed: {sol.message}"
-                raise _Diverged(msg)
-            x = sol.y[:, -1]
-            xs, its, message = self._root(fun, jac, x, "hybr")
-            steps += its
-            fx = fun(xs)
-            if np.all(np.isfinite(fx)) and float(np.abs(fx).max()) <= self.options.ftol:
-                return xs, steps, f"integrated to t = {horizon:g} {self.time_unit}, then hybr: {message}"
-            if time.perf_counter() > deadline:
-                raise _Timeout
-            horizon *= 10.0
-        return x, steps, f"integration did not line out by t = {horizon / 10:g} {self.time_unit}"
 
     # --- capabilities ----------------------------------------------------------------------------
     def holdups(self) -> dict[str, Any]:
@@ -858,16 +757,7 @@ class PythonSession(Session):
         self, func: Callable[[np.ndarray], np.ndarray], v: np.ndarray, nominal: np.ndarray, n_out: int
     ) -> np.ndarray:
         """Central finite differences of ``func`` at ``v`` (columns = d func / d v_j)."""
-        out = np.empty((n_out, v.size))
-        scale = np.maximum(np.maximum(np.abs(v), np.abs(nominal)), 1e-3)
-        for j in range(v.size):
-            h = self.options.fd_step * scale[j]
-            vp = v.copy()
-            vm = v.copy()
-            vp[j] += h
-            vm[j] -= h
-            out[:, j] = (np.asarray(func(vp), dtype=float) - np.asarray(func(vm), dtype=float)) / (2.0 * h)
-        return out
+        return central_differences(func, v, nominal, n_out, self.options.fd_step)
 
     def full_jacobian(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, str]:
         """``(df/dx, df/du, dg/dx, dg/du, method)`` at the current point, all inputs and outputs."""
