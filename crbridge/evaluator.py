@@ -209,8 +209,13 @@ def _portable(exc: BaseException) -> BaseException:
 def _evaluation_worker_main(conn: Any, config: EvaluatorConfig) -> None:  # pragma: no cover - child
     """Serve ``compute`` / ``rewind`` / ``reset`` on one in-process evaluator until told to stop."""
     import signal
+    import threading
+
+    from crbridge.isolation import _exit_with_parent
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    # a parent killed (SIGKILL) while the model hangs must not leave this worker spinning on
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
     try:
         ev = Evaluator.from_config(dataclasses.replace(config, isolate=False), cache=False)
         conn.send(("ok", None))

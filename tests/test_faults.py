@@ -528,3 +528,48 @@ def test_sigkill_during_a_hang_leaves_no_orphan_and_resumes(tmp_path: Path) -> N
     hung = [r for r in _log(directory) if not r["converged"]]
     assert [(r["input"], r["value"]) for r in hung] == [("u", HANG_AT)]
     assert re.search(CAUSE[("python", "hang")], hung[0]["message"])
+
+
+# --- an evaluator killed while its evaluation worker hangs: no orphan -----------------------------
+EVALUATOR_RUNNER = f"""
+import sys
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+from crbridge.evaluator import Evaluator
+from faulty_models import HANG_AT
+from test_faults import FAULTY, _sweep_study
+if __name__ == "__main__":
+    ev = Evaluator(_sweep_study(FAULTY, "python"), isolate="evaluation", call_timeout=120.0)
+    print("started", flush=True)
+    ev.evaluate({{"u": HANG_AT}})  # never returns: the worker hangs in the model
+"""
+
+
+@pytest.mark.slow
+def test_sigkill_during_a_hung_evaluation_leaves_no_orphan(tmp_path: Path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "evaluator_runner.py"
+    script.write_text(EVALUATOR_RUNNER, encoding="utf-8")
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    workers: list[int] = []
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "started"  # the evaluation worker is up
+        time.sleep(1.0)  # the design is sent: the worker now sleeps in the model
+        workers = _children(proc.pid)
+        assert workers, "no evaluation worker found"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=30)
+        if proc.stdout is not None:
+            proc.stdout.close()
+    deadline = time.monotonic() + 10
+    while any(_running(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _running(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"orphaned evaluation worker(s) {left} still running after the evaluator was killed"
