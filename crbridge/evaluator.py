@@ -71,6 +71,7 @@ from crbridge.errors import (
     SingularGainError,
     ValidationError,
 )
+from crbridge.hashing import sha256_file
 from crbridge.study import Study
 
 __all__ = [
@@ -122,14 +123,6 @@ def worst_direction_cost(G: np.ndarray) -> np.ndarray:
 
 
 # --- model identity ------------------------------------------------------------------------------
-def _hash_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _model_file(ref: Any, adapter: str) -> Path | None:
     """The file whose content defines the model: the file itself, or a Python model's module."""
     text = str(ref)
@@ -171,7 +164,7 @@ def model_hash(ref: Any, adapter: str = "") -> str:
     path = _model_file(ref, adapter)
     if path is None:
         return f"ref:{ref}"
-    return _hash_file(path)
+    return sha256_file(path)
 
 
 def _design_key(design: Mapping[str, float], salt: str) -> str:
@@ -522,7 +515,7 @@ class Evaluator:
             return
         self._model_stat = stat
         if self._model_file is not None and stat is not None:
-            self.model_hash = _hash_file(self._model_file)
+            self.model_hash = sha256_file(self._model_file)
         else:
             self.model_hash = f"ref:{self.study.model}"
         text = json.dumps(

@@ -8,7 +8,6 @@ processes opening the same FMU share one folder and a half-written folder is nev
 
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import stat
@@ -19,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 from crbridge.errors import FMUError
+from crbridge.hashing import sha256_file
 
 __all__ = ["FMUFolder", "binary_path", "default_cache_dir", "prepare", "read_interface_attributes"]
 
@@ -83,14 +83,6 @@ def _check_members(zf: zipfile.ZipFile, file: Path) -> list[str]:
     return names
 
 
-def _sha256(file: Path) -> str:
-    h = hashlib.sha256()
-    with file.open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _fmi_version(md_file: Path, source: Path) -> int:
     try:
         root = ET.parse(md_file).getroot()
@@ -145,7 +137,7 @@ def prepare(ref: str | os.PathLike[str], extract_dir: str | os.PathLike[str] | N
                 msg = f"FMU {source} has no modelDescription.xml at the top level of the archive"
                 raise _fail(msg, source, key="modelDescription.xml")
             base = Path(extract_dir) if extract_dir is not None else default_cache_dir()
-            target = base / _sha256(source)[:24]
+            target = base / sha256_file(source)[:24]
             if not (target / _MARKER).is_file():
                 base.mkdir(parents=True, exist_ok=True)
                 tmp = Path(tempfile.mkdtemp(prefix=".partial-", dir=base))
