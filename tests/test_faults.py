@@ -488,6 +488,21 @@ def _running(pid: int) -> bool:
     return state != "Z"
 
 
+def _assert_no_orphans(workers: list[int], killed: str, wait: float = 10.0) -> None:
+    """The worker processes end within ``wait`` seconds of their parent's death (any left are
+    killed, then reported)."""
+    import signal
+    import time
+
+    deadline = time.monotonic() + wait
+    while any(_running(w) for w in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    left = [w for w in workers if _running(w)]
+    for w in left:
+        os.kill(w, signal.SIGKILL)
+    assert not left, f"orphaned worker(s) {left} still running after {killed} was killed"
+
+
 @pytest.mark.slow
 def test_sigkill_during_a_hang_leaves_no_orphan_and_resumes(tmp_path: Path) -> None:
     import signal
@@ -513,13 +528,7 @@ def test_sigkill_during_a_hang_leaves_no_orphan_and_resumes(tmp_path: Path) -> N
     finally:
         proc.wait(timeout=30)
     # the hung worker notices that its parent is gone and ends (no orphan spinning on)
-    deadline = time.monotonic() + 10
-    while any(_running(w) for w in workers) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = [w for w in workers if _running(w)]
-    for w in left:
-        os.kill(w, signal.SIGKILL)
-    assert not left, f"orphaned worker(s) {left} still running after the study was killed"
+    _assert_no_orphans(workers, "the study")
     # resume the same study directory with a short call timeout: where runs execute is not part of
     # the study's identity, and the hang is now recorded as a failed run
     study = _study(FAULTY, "python", 16.0)
@@ -566,10 +575,4 @@ def test_sigkill_during_a_hung_evaluation_leaves_no_orphan(tmp_path: Path) -> No
         proc.wait(timeout=30)
         if proc.stdout is not None:
             proc.stdout.close()
-    deadline = time.monotonic() + 10
-    while any(_running(w) for w in workers) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    left = [w for w in workers if _running(w)]
-    for w in left:
-        os.kill(w, signal.SIGKILL)
-    assert not left, f"orphaned evaluation worker(s) {left} still running after the evaluator was killed"
+    _assert_no_orphans(workers, "the evaluator")
