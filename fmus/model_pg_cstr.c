@@ -5,6 +5,7 @@
  *   dC/dt = [F_PO/V - C (q0 + qw)/V - k(T) C^2] / 60
  *   dT/dt = [k(T) C^2 (-dH) V - (q0 + qw)(T - T0) cP] / (V cP) / 60
  *   k(T)  = k0 exp(-E / (R (T + 273.2)))
+ *   q_out = (q0 + qw) / 60   (outflow, m3/min)
  *
  * Directional derivatives: analytic (hand-written forward mode with respect to the states, the
  * inputs and all parameters V, k0, E, R, dH, q0, cP).
@@ -30,6 +31,7 @@ Status model_eval(Instance *m, const double *seed, double *tg) {
     VAL(T_out) = T;
     VAL(C_out) = C;
     VAL(conversion) = 1.0 - C * q / F;
+    VAL(q_out) = q / 60.0;
 
     if (seed != NULL) {
         const double dqw = SEED(qw), dF = SEED(F_PO), dT0 = SEED(T0), dC = SEED(C), dT = SEED(T);
@@ -44,6 +46,7 @@ Status model_eval(Instance *m, const double *seed, double *tg) {
         tg[VR_T_out] = dT;
         tg[VR_C_out] = dC;
         tg[VR_conversion] = -(dC * q + C * dq) / F + C * q * dF / (F * F);
+        tg[VR_q_out] = dq / 60.0;
     }
     return ST_OK;
 }

@@ -7,6 +7,7 @@
  *   dT1/dt = [k(T1) C1^2 (-dH) V1 - q1 (T1 - T0) cP] / (V1 cP) / 60
  *   dC2/dt = [(C1 q1 - C2 q2)/V2 - k(T2) C2^2] / 60
  *   dT2/dt = [k(T2) C2^2 (-dH) V2 - q1 (T2 - T1) cP - qw2 (T2 - T0) cP] / (V2 cP) / 60
+ *   q1_out = q1 / 60, q2_out = q2 / 60   (outflows, m3/min)
  *
  * Directional derivatives: analytic (hand-written forward mode with respect to the states, the
  * inputs and all parameters V1, V2, k0, E, R, dH, q0, cP).
@@ -49,6 +50,8 @@ Status model_eval(Instance *m, const double *seed, double *tg) {
         VAL(T2_out) = T2;
         VAL(C2_out) = C2;
         VAL(conversion) = 1.0 - C2 * q2 / F;
+        VAL(q1_out) = q1 / 60.0;
+        VAL(q2_out) = q2 / 60.0;
 
         if (seed != NULL) {
             const double dqw1 = SEED(qw1), dqw2 = SEED(qw2), dF = SEED(F_PO), dT0 = SEED(T0);
@@ -70,6 +73,8 @@ Status model_eval(Instance *m, const double *seed, double *tg) {
             tg[VR_T2_out] = dT2;
             tg[VR_C2_out] = dC2;
             tg[VR_conversion] = -(dC2 * q2 + C2 * dq2) / F + C2 * q2 * dF / (F * F);
+            tg[VR_q1_out] = dq1 / 60.0;
+            tg[VR_q2_out] = dq2 / 60.0;
         }
     }
     return ST_OK;

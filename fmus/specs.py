@@ -132,6 +132,7 @@ _PG = ModelSpec(
         Var("T_out", "output", unit="degC", description="reactor temperature"),
         Var("C_out", "output", unit="kmol/m3", description="propylene-oxide concentration"),
         Var("conversion", "output", unit="1", description="1 - C (q0 + qw) / F_PO"),
+        Var("q_out", "output", unit="m3/min", description="reactor outflow (q0 + qw) / 60"),
     ),
 )
 
@@ -169,6 +170,13 @@ _TWO = ModelSpec(
             "C2_out", "output", unit="kmol/m3", description="propylene-oxide concentration leaving reactor 2"
         ),
         Var("conversion", "output", unit="1", description="1 - C2 q2 / F_PO"),
+        Var("q1_out", "output", unit="m3/min", description="outflow of reactor 1 q1 / 60 = (q0 + qw1) / 60"),
+        Var(
+            "q2_out",
+            "output",
+            unit="m3/min",
+            description="outflow of reactor 2 q2 / 60 = (q0 + qw1 + qw2) / 60",
+        ),
     ),
 )
 

@@ -34,7 +34,7 @@ from crbridge.errors import (
 )
 
 PG_INPUTS = ["qw", "F_PO", "T0"]
-PG_OUTPUTS = ["T_out", "C_out", "conversion"]
+PG_OUTPUTS = ["T_out", "C_out", "conversion", "q_out"]
 
 
 # --- fixtures ---
@@ -363,8 +363,9 @@ def test_reopen_in_a_worker_process_gives_the_same_answer(iface: str, request: p
     s.restore(snap)
     with ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn")) as pool:
         got = pool.submit(_worker_gain, spec, 6.1).result(timeout=120)
-    np.testing.assert_allclose(got[:3], y0, rtol=1e-12)
-    np.testing.assert_allclose(got[3:], y1, rtol=1e-10)
+    n = len(PG_OUTPUTS)
+    np.testing.assert_allclose(got[:n], y0, rtol=1e-12)
+    np.testing.assert_allclose(got[n:], y1, rtol=1e-10)
 
 
 def test_engine_worker_path_restores_snapshots_sent_to_the_worker(pg_me: FMUSession) -> None:
@@ -659,7 +660,7 @@ def test_restore_without_fmu_state_support(
         with pytest.raises(CapabilityError, match="cannot de-serialise"):
             s.restore(b"raw state bytes")
     got = _worker_gain(spec, 6.1)  # in this process: the same recipe a worker gets
-    np.testing.assert_allclose(got[:3], y0, rtol=1e-12 if iface == "me" else 1e-7)
+    np.testing.assert_allclose(got[: len(PG_OUTPUTS)], y0, rtol=1e-12 if iface == "me" else 1e-7)
 
 
 def test_tunable_parameter_goes_through_event_mode(
@@ -767,3 +768,63 @@ def test_root_outside_declared_state_bounds_is_rejected(
         assert not info.converged
         assert f"outside the declared bounds of the states {{'C': {x_bad[0]:.4f}" in info.message
         assert s.get_values(["C", "T"]) == {"C": x0[0], "T": x0[1]}
+
+
+# --- outflow outputs of the reactors (holdup flows as variables) --------------------------------------
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_reactor_outflow_outputs_equal_the_holdup_flows(
+    adapter: FMUAdapter, build_project_fmu: Any, extract_dir: str, version: int, cases: dict[str, Any]
+) -> None:
+    """q_out = (q0 + qw)/60 (two CSTRs: q1_out, q2_out) in the FMU and the Python model alike."""
+    import crbridge
+
+    q0 = cases["pg_cstr"]["parameters"]["q0_m3_per_h"]
+    cases_to_check = (
+        ("pg_cstr", {"qw": 6.0}, {"q_out": (q0 + 6.0) / 60}, {"reactor": "q_out"}),
+        (
+            "two_cstr",
+            {"qw1": 4.0, "qw2": 1.0},
+            {"q1_out": (q0 + 4.0) / 60, "q2_out": (q0 + 5.0) / 60},
+            {"reactor1": "q1_out", "reactor2": "q2_out"},
+        ),
+    )
+    for name, inputs, expected, parts in cases_to_check:
+        path = build_project_fmu(name, version)
+        with adapter.open(path, interface="me", extract_dir=extract_dir, holdups="bundled") as s:
+            s.set_values(inputs)
+            assert s.solve().converged
+            got = s.get_values(list(expected))
+            assert got == pytest.approx(expected, rel=1e-14)
+            assert {v.name: v.unit for v in s.variables() if v.name in expected} == dict.fromkeys(
+                expected, "m3/min"
+            )
+            bundled = s.holdups()
+        with crbridge.open_model(name, adapter="python") as py:
+            py.set_values(inputs)
+            assert py.solve().converged
+            assert py.get_values(list(expected)) == pytest.approx(expected, rel=1e-14)
+            py_holdups = py.holdups()
+        for part, var in parts.items():
+            assert bundled[part].flow_m3_per_min == pytest.approx(expected[var], rel=1e-14)
+            assert py_holdups[part].flow_m3_per_min == pytest.approx(expected[var], rel=1e-14)
+
+
+def test_study_maps_the_vessel_flow_to_q_out(pg_cstr_fmu2: Path, cases: dict[str, Any]) -> None:
+    import crbridge
+
+    p = cases["pg_cstr"]["parameters"]
+    holdups = {"reactor": {"kind": "vessel", "volume_m3": "V", "flow_m3_per_min": "q_out"}}
+    study = {
+        "name": "pg",
+        "model": str(pg_cstr_fmu2),
+        "adapter": "fmu",
+        "adapter_options": {"interface": "me", "holdups": holdups},
+        "manipulated": [{"name": "qw", "allowed_change": 5.325}],
+        "controlled": ["T_out"],
+    }
+    r = crbridge.run_study(study)
+    reactor = r.holdups["reactor"]
+    assert reactor.flow_m3_per_min == pytest.approx((p["q0_m3_per_h"] + p["qw_m3_per_h"]) / 60, rel=1e-14)
+    assert reactor.volume_m3 == pytest.approx(p["V_m3"], rel=1e-14)

@@ -37,7 +37,6 @@ from .model import FMUModel
 
 __all__ = ["BUNDLED", "expand_pattern", "read_holdups", "resolve_spec"]
 
-_Q0_M3_PER_H = 2.556  # organic feed of the PG reactors (docs/models.md section 1)
 _RHO = 40.0  # molar liquid density of the column, kmol/m3 (docs/models.md section 3)
 
 #: Holdup mappings of crbridge's own FMUs (``holdups="bundled"``), by model name, following
@@ -47,19 +46,19 @@ BUNDLED: dict[str, dict[str, dict[str, Any]]] = {
         "reactor": {
             "kind": "vessel",
             "volume_m3": "V",
-            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw"], "factor": 1 / 60},
+            "flow_m3_per_min": "q_out",  # (q0 + qw) / 60, an output of the FMU
         }
     },
     "two_cstr": {
         "reactor1": {
             "kind": "vessel",
             "volume_m3": "V1",
-            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw1"], "factor": 1 / 60},
+            "flow_m3_per_min": "q1_out",
         },
         "reactor2": {
             "kind": "vessel",
             "volume_m3": "V2",
-            "flow_m3_per_min": {"sum": [_Q0_M3_PER_H, "qw1", "qw2"], "factor": 1 / 60},
+            "flow_m3_per_min": "q2_out",
         },
     },
     "column": {

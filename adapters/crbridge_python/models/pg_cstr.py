@@ -2,8 +2,9 @@
 
 Hydrolysis of propylene oxide in a CSTR. States ``x = [C, T]`` (PO concentration, kmol/m3;
 temperature, degC); inputs ``u = [qw, F_PO, T0]`` (water feed, m3/h; PO feed, kmol/h; feed
-temperature, degC); outputs ``[T_out, C_out, conversion]``. Rates in the published model are per
-hour; the equations below are divided by 60 so that time is in **minutes**::
+temperature, degC); outputs ``[T_out, C_out, conversion, q_out]`` (q_out: outflow, m3/min).
+Rates in the published model are per hour; the equations below are divided by 60 so that time is
+in **minutes**::
 
     dC/dt = [F_PO/V - C (q0 + qw)/V - k(T) C^2] / 60
     dT/dt = [k(T) C^2 (-dH) V - (q0 + qw)(T - T0) cP] / (V cP) / 60
@@ -24,6 +25,7 @@ from crbridge_python.model import ODEModel, var
 from crbridge_python.models.pg_kinetics import KINETIC_PARAMETERS, rate_constant, rate_constant_and_slope
 
 __all__ = ["KINETIC_PARAMETERS", "PGCSTR", "SteadyState", "rate_constant", "steady_states"]
+
 
 class PGCSTR(ODEModel):
     """The propylene-glycol CSTR of docs/models.md section 1 (time in minutes).
@@ -50,6 +52,7 @@ class PGCSTR(ODEModel):
         var("T_out", "degC", description="reactor temperature (CV)"),
         var("C_out", "kmol/m3", description="PO concentration"),
         var("conversion", "", description="PO conversion 1 - C (q0 + qw) / F_PO"),
+        var("q_out", "m3/min", description="reactor outflow (q0 + qw) / 60 (holdup flow)"),
     )
     parameters = (
         var("V", "m3", 1.135, 1e-6, 1e3, "reactor volume"),
@@ -80,9 +83,10 @@ class PGCSTR(ODEModel):
         )
 
     def g(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Outputs ``[T_out (degC), C_out (kmol/m3), conversion (-)]``."""
+        """Outputs ``[T_out (degC), C_out (kmol/m3), conversion (-), q_out (m3/min)]``."""
         C, T = x[0], x[1]
-        return np.array([T, C, 1.0 - C * (self.q0 + u[0]) / u[1]])
+        q = self.q0 + u[0]
+        return np.array([T, C, 1.0 - C * q / u[1], q / 60.0])
 
     def jac_f(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Analytic ``(A, B)`` per minute; B columns follow ``[qw, F_PO, T0]`` (METHODS.md section 3)."""
@@ -110,8 +114,15 @@ class PGCSTR(ODEModel):
         C = x[0]
         qw, F_PO = u[0], u[1]
         q = self.q0 + qw
-        c = np.array([[0.0, 1.0], [1.0, 0.0], [-q / F_PO, 0.0]])
-        d = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [-C / F_PO, C * q / F_PO**2, 0.0]])
+        c = np.array([[0.0, 1.0], [1.0, 0.0], [-q / F_PO, 0.0], [0.0, 0.0]])
+        d = np.array(
+            [
+                [0.0, 0.0, 0.0],
+                [0.0, 0.0, 0.0],
+                [-C / F_PO, C * q / F_PO**2, 0.0],
+                [1.0 / 60.0, 0.0, 0.0],
+            ]
+        )
         return c, d
 
     def holdups(self, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> dict[str, Any]:

@@ -59,6 +59,8 @@ class TwoCSTR(ODEModel):
         _var("T2_out", "degC", description="temperature of reactor 2 (CV)"),
         _var("C2_out", "kmol/m3", description="PO concentration leaving reactor 2"),
         _var("conversion", "", description="overall PO conversion 1 - C2 q2 / F_PO"),
+        _var("q1_out", "m3/min", description="outflow of reactor 1 q1 / 60 (holdup flow)"),
+        _var("q2_out", "m3/min", description="outflow of reactor 2 q2 / 60 (holdup flow)"),
     )
     parameters = (
         _var("V1", "m3", REACTOR_VOLUME_M3, 1e-6, 1e3, "volume of reactor 1"),
@@ -98,9 +100,10 @@ class TwoCSTR(ODEModel):
         )
 
     def g(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Outputs ``[T1_out, T2_out (degC), C2_out (kmol/m3), conversion (-)]``."""
-        q2 = self.q0 + u[0] + u[1]
-        return np.array([x[1], x[3], x[2], 1.0 - x[2] * q2 / u[2]])
+        """Outputs ``[T1_out, T2_out (degC), C2_out (kmol/m3), conversion (-), q1_out, q2_out (m3/min)]``."""
+        q1 = self.q0 + u[0]
+        q2 = q1 + u[1]
+        return np.array([x[1], x[3], x[2], 1.0 - x[2] * q2 / u[2], q1 / 60.0, q2 / 60.0])
 
     def jac_f(self, x: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Analytic ``(A, B)`` per minute; B columns follow ``[qw1, qw2, F_PO, T0]``."""
@@ -139,12 +142,13 @@ class TwoCSTR(ODEModel):
         C2 = x[2]
         F_PO = u[2]
         q2 = self.q0 + u[0] + u[1]
-        c = np.zeros((4, 4))
+        c = np.zeros((6, 4))
         c[0, 1] = c[1, 3] = c[2, 2] = 1.0
         c[3, 2] = -q2 / F_PO
-        d = np.zeros((4, 4))
+        d = np.zeros((6, 4))
         d[3, 0] = d[3, 1] = -C2 / F_PO
         d[3, 2] = C2 * q2 / F_PO**2
+        d[4, 0] = d[5, 0] = d[5, 1] = 1.0 / 60.0
         return c, d
 
     def holdups(self, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> dict[str, Any]:
