@@ -73,8 +73,8 @@ _PUBLIC: dict[str, str] = {
     "worst_disturbance": "crbridge.verify",
     "predict_saturation": "crbridge.verify",
     "linearize": "crbridge.verify",
-    "DecentralizedPI": "crbridge.closedloop",
-    "PILoop": "crbridge.closedloop",
+    "DecentralizedPI": "crbridge.controller",
+    "PILoop": "crbridge.controller",
     "Scenario": "crbridge.closedloop",
     "ClosedLoopResult": "crbridge.closedloop",
 }
