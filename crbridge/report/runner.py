@@ -113,8 +113,8 @@ adapter = "fmu"
 
 [adapter_options]
 interface = "me"
-# holdup of the reactor for the heuristics: volume V (m3) and outflow (q0 + qw)/60 m3/min at nominal
-holdups = { reactor = { kind = "vessel", volume_m3 = "V", flow_m3_per_min = 0.131350 } }
+# holdup of the reactor for the heuristics: volume V (m3) and the FMU's outflow q_out (m3/min)
+holdups = { reactor = { kind = "vessel", volume_m3 = "V", flow_m3_per_min = "q_out" } }
 
 [[manipulated]]
 name = "qw"                            # water feed, m3/h, nominally at mid-range
