@@ -313,6 +313,14 @@ def _units(spec: ModelSpec) -> list[str]:
     return seen
 
 
+def _unit_definitions(spec: ModelSpec) -> list[str]:
+    """The ``<UnitDefinitions>`` block (the same in FMI 2.0 and 3.0); none without units."""
+    units = _units(spec)
+    if not units:
+        return []
+    return ["  <UnitDefinitions>", *(f"    <Unit{_attrs(name=u)}/>" for u in units), "  </UnitDefinitions>"]
+
+
 def _xml_fmi2(spec: ModelSpec, guid: str) -> str:
     layout = _layout(spec)
     caps = _attrs(
@@ -338,11 +346,7 @@ def _xml_fmi2(spec: ModelSpec, guid: str) -> str:
         f"  <ModelExchange{caps}{_attrs(completedIntegratorStepNotNeeded='true')}/>",
         f"  <CoSimulation{caps}{_attrs(canHandleVariableCommunicationStepSize='true')}/>",
     ]
-    units = _units(spec)
-    if units:
-        out.append("  <UnitDefinitions>")
-        out += [f"    <Unit{_attrs(name=u)}/>" for u in units]
-        out.append("  </UnitDefinitions>")
+    out += _unit_definitions(spec)
     out += _log_categories()
     out.append(_default_experiment(spec))
     out.append("  <ModelVariables>")
@@ -433,11 +437,7 @@ def _xml_fmi3(spec: ModelSpec, guid: str) -> str:
         f"  <CoSimulation{caps}"
         f"{_attrs(canHandleVariableCommunicationStepSize='true', hasEventMode='false')}/>",
     ]
-    units = _units(spec)
-    if units:
-        out.append("  <UnitDefinitions>")
-        out += [f"    <Unit{_attrs(name=u)}/>" for u in units]
-        out.append("  </UnitDefinitions>")
+    out += _unit_definitions(spec)
     out += _log_categories()
     out.append(_default_experiment(spec))
     out.append("  <ModelVariables>")
