@@ -60,8 +60,8 @@ _PUBLIC: dict[str, str] = {
     "Flowsheet": "crbridge.flowsheet",
     "dynamics_from_holdup": "crbridge.heuristics",
     "part_model": "crbridge.parts",
-    "identify": "crbridge.identify",
-    "compare_dynamics": "crbridge.identify",
+    "identify": "crbridge.identification",
+    "compare_dynamics": "crbridge.identification",
     # optimisation (issue 8)
     "Evaluator": "crbridge.evaluator",
     "sweep": "crbridge.sweeps",

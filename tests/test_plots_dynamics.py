@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from crbridge.errors import ValidationError
-from crbridge.identify import Identification, StepResponse, compare_dynamics, fit_fopdt, fopdt_step
+from crbridge.identification import Identification, StepResponse, compare_dynamics, fit_fopdt, fopdt_step
 from crbridge.lti import Element, TransferMatrix
 from crbridge.plots_dynamics import plot_heuristic_vs_identified, plot_step_fits
 

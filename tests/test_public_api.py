@@ -46,3 +46,14 @@ def test_version_is_package_metadata() -> None:
     from importlib.metadata import version
 
     assert crbridge.__version__ == version("crbridge")
+
+
+def test_no_public_name_is_shadowed_by_a_submodule() -> None:
+    """Importing a submodule sets it as a package attribute: none may share a public name."""
+    import pkgutil
+
+    modules = {m.name for m in pkgutil.iter_modules(crbridge.__path__)}
+    assert not modules & set(crbridge.__all__)
+    from crbridge.identification import compare_dynamics  # noqa: F401 - the import is the test
+
+    assert callable(crbridge.identify)

@@ -453,14 +453,14 @@ def _parts_plant(study: Any, result: Any, ranges: dict[str, float]) -> tuple[Any
 
 # --- identification (heuristic vs identified) --------------------------------------------------------
 #: Identification steps, as a fraction of each input's nominal value, up and down (symmetric): small
-#: enough for a high-purity column (crbridge.identify.identify).
+#: enough for a high-purity column (crbridge.identification.identify).
 IDENTIFY_STEP = 1e-3
 
 
 def _identified_table(study: Any, heuristic: Any, log: Callable[[str], None]) -> tuple[Any, list[str]]:
     """Step the model itself and compare the fitted FOPDT models with the heuristic ones (METHODS.md 10)."""
     from crbridge.execution import open_session
-    from crbridge.identify import compare_dynamics, identify
+    from crbridge.identification import compare_dynamics, identify
 
     if heuristic is None:
         return None, ["no heuristic vs identified table: the plant has no heuristic dynamics"]

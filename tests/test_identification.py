@@ -1,4 +1,4 @@
-"""Tests of crbridge.identify: FOPDT fits, heuristic vs identified dynamics (METHODS.md section 10)."""
+"""Tests of crbridge.identification: FOPDT fits, heuristic vs identified dynamics (METHODS.md section 10)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 import crbridge
 from crbridge.errors import CapabilityError, ValidationError
 from crbridge.holdups import VesselHoldup
-from crbridge.identify import (
+from crbridge.identification import (
     Identification,
     compare_dynamics,
     element_step,
