@@ -65,3 +65,37 @@ class TwoParts(ExplicitModel):
         """``[m, y]``."""
         u1, u2, d1, m_in = u
         return np.array([2.0 * u1 + 0.5 * d1, 3.0 * m_in + u2])
+
+
+#: Study file of :class:`TwoParts` as two component parts joined by one connection (A.m -> B.m_in).
+TWO_PARTS_STUDY = """
+name = "two parts"
+model = "cli_models:TwoParts"
+adapter = "python"
+[gains]
+method = "fd"
+[[manipulated]]
+name = "u1"
+allowed_change = 1.0
+[[manipulated]]
+name = "u2"
+allowed_change = 2.0
+[[disturbances]]
+name = "d1"
+allowed_change = 0.5
+[[controlled]]
+name = "m"
+[[controlled]]
+name = "y"
+[[parts]]
+name = "A"
+inputs = [{ name = "u1", allowed_change = 1.0 }, { name = "d1", allowed_change = 0.5 }]
+outputs = ["m"]
+[[parts]]
+name = "B"
+inputs = [{ name = "m_in", allowed_change = 2.0 }, { name = "u2", allowed_change = 2.0 }]
+outputs = ["y"]
+[[connections]]
+from = "A.m"
+to = "B.m_in"
+"""

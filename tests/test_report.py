@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from cli_models import TWO_PARTS_STUDY
 
 from crbridge.errors import AnalysisError
 from crbridge.flowsheet import Flowsheet
@@ -199,37 +200,7 @@ def test_text_summary_and_json_dict(shell):
     assert d["saturation"][0]["mv"] == "u1"
 
 
-PARTS_STUDY = """
-name = "two parts"
-model = "cli_models:TwoParts"
-adapter = "python"
-[gains]
-method = "fd"
-[[manipulated]]
-name = "u1"
-allowed_change = 1.0
-[[manipulated]]
-name = "u2"
-allowed_change = 2.0
-[[disturbances]]
-name = "d1"
-allowed_change = 0.5
-[[controlled]]
-name = "m"
-[[controlled]]
-name = "y"
-[[parts]]
-name = "A"
-inputs = [{ name = "u1", allowed_change = 1.0 }, { name = "d1", allowed_change = 0.5 }]
-outputs = ["m"]
-[[parts]]
-name = "B"
-inputs = [{ name = "m_in", allowed_change = 2.0 }, { name = "u2", allowed_change = 2.0 }]
-outputs = ["y"]
-[[connections]]
-from = "A.m"
-to = "B.m_in"
-"""
+PARTS_STUDY = TWO_PARTS_STUDY
 
 
 def test_model_parts_are_recombined_by_the_connections(tmp_path, monkeypatch):

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from cli_models import TWO_PARTS_STUDY
 
 from crbridge.errors import (
     CrbridgeError,
@@ -35,35 +36,7 @@ PG = (ROOT / "examples" / "pg_cstr.toml").read_text(encoding="utf-8")
 LSF = (ROOT / "examples" / "lsf_columns.toml").read_text(encoding="utf-8")
 SHELL = json.loads((ROOT / "examples" / "shell_linear.json").read_text(encoding="utf-8"))
 
-PARTS = """
-name = "two parts"
-model = "cli_models:TwoParts"
-adapter = "python"
-[[manipulated]]
-name = "u1"
-allowed_change = 1.0
-[[manipulated]]
-name = "u2"
-allowed_change = 2.0
-[[disturbances]]
-name = "d1"
-allowed_change = 0.5
-[[controlled]]
-name = "m"
-[[controlled]]
-name = "y"
-[[parts]]
-name = "A"
-inputs = [{ name = "u1", allowed_change = 1.0 }, { name = "d1", allowed_change = 0.5 }]
-outputs = ["m"]
-[[parts]]
-name = "B"
-inputs = [{ name = "m_in", allowed_change = 2.0 }, { name = "u2", allowed_change = 2.0 }]
-outputs = ["y"]
-[[connections]]
-from = "A.m"
-to = "B.m_in"
-"""
+PARTS = TWO_PARTS_STUDY
 LSF_QRL = '[[connections]]\nfrom = "HPC.QCH"\nto = "LPC.QRL"\ngain = -1\n'
 
 
