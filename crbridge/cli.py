@@ -262,42 +262,19 @@ def _check_model_names(study: Any) -> list[str] | None:
 
 
 def cmd_adapters(args: argparse.Namespace) -> int:
-    """``crbridge adapters``: table of installed adapters."""
-    from crbridge.plugins import list_adapters
+    """``crbridge adapters``: table of installed adapters (status and entry point included, so a
+    plug-in that failed to load shows with its reason)."""
+    from crbridge.plugins import format_adapter_table, list_adapters
 
     rows = list_adapters()
-    rows = [r if isinstance(r, dict) else _adapter_row(r) for r in rows]
     if args.json:
         _print_json(rows)
         return EXIT_OK
     if not rows:
         _say(args, "no adapters installed")
         return EXIT_OK
-    table = []
-    for r in rows:
-        caps = r.get("capabilities") or {}
-        on = ", ".join(k for k, v in caps.items() if v) if isinstance(caps, dict) else str(caps)
-        table.append(
-            [str(r.get("name", "")), str(r.get("version", "")), on or "-", str(r.get("description", ""))]
-        )
-    _say(args, _text_table(["adapter", "version", "capabilities", "description"], table))
+    _say(args, format_adapter_table(rows))
     return EXIT_OK
-
-
-def _adapter_row(r: Any) -> dict[str, Any]:
-    if hasattr(r, "info"):
-        return dict(r.info())
-    if hasattr(r, "_asdict"):
-        return dict(r._asdict())
-    return dict(vars(r))
-
-
-def _text_table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
-    widths = [max(len(str(x)) for x in col) for col in zip(header, *rows, strict=False)]
-    line = "  ".join(h.ljust(w) for h, w in zip(header, widths, strict=True))
-    out = [line, "  ".join("-" * w for w in widths)]
-    out += ["  ".join(str(c).ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
-    return "\n".join(x.rstrip() for x in out)
 
 
 def cmd_fmus_build(args: argparse.Namespace) -> int:

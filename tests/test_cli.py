@@ -172,11 +172,14 @@ def test_adapters_table_and_json(capsys):
 
     assert cli.main(["adapters"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert out[0].split()[:3] == ["adapter", "version", "capabilities"]
-    names = [ln.split()[0] for ln in out[2:]]
+    assert out[0].split() == ["NAME", "VERSION", "STATUS", "CAPABILITIES", "ENTRY", "POINT"]
+    rows = [ln.split() for ln in out[1:] if ln and not ln.startswith(" ")]  # reasons are indented
+    names = [r[0] for r in rows]
     expected = [a["name"] if isinstance(a, dict) else a.name for a in list_adapters()]
     assert names == expected
     assert {"python", "fmu"} <= set(names)
+    status = {r[0]: r[2] for r in rows}
+    assert status["python"] == status["fmu"] == "ok"
     assert cli.main(["adapters", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert [d["name"] for d in data] == expected
