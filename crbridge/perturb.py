@@ -127,9 +127,20 @@ def _prepare(
         var = table.get(name)
         return var if var is not None else session.variable(name)  # UnknownVariableError, close matches
 
+    def check_unit(spec: InputSpec | OutputSpec, var: Variable, role: str) -> None:
+        # crbridge converts no units: a study value in another unit than the model's is an error
+        if spec.unit and var.unit and spec.unit.replace(" ", "") != var.unit.replace(" ", ""):
+            msg = (
+                f"{role} {spec.name!r}{where} is given in {spec.unit!r} in the study, but the model uses "
+                f"{var.unit!r}; crbridge does not convert units: give values in {var.unit!r} "
+                "(or leave 'unit' out)"
+            )
+            raise ValidationError(msg, key=f"{spec.name}.unit", value=spec.unit, expected=var.unit)
+
     found = {}
     for spec, _kind in inputs:
         var = lookup(spec.name)
+        check_unit(spec, var, "input")
         if var.causality not in (Causality.INPUT, Causality.PARAMETER):
             msg = (
                 f"input {spec.name!r}{where} is a {var.causality.value} of the model; "
@@ -147,6 +158,7 @@ def _prepare(
         found[spec.name] = var
     for out in outputs:
         var = lookup(out.name)
+        check_unit(out, var, "controlled output")
         if var.causality in (Causality.INPUT, Causality.PARAMETER):
             msg = (
                 f"controlled output {out.name!r}{where} is a {var.causality.value} of the model; expected an "

@@ -123,7 +123,8 @@ class InputSpec(StrictModel):
         Optional bounds (model units) the perturbed values must respect (the model's own declared
         bounds apply too).
     unit
-        Optional unit string, for documentation and reports only.
+        Optional unit string; when given it must equal the model variable's unit (crbridge converts
+        no units), else the study is refused.
     """
 
     name: str = Field(min_length=1)
@@ -166,7 +167,8 @@ class OutputSpec(StrictModel):
         ``P_fully_scaled``/``Pd_fully_scaled`` and sets the scale of the precision floor; output
         scaling does not change the RGA or the DC (METHODS.md section 2).
     unit
-        Optional unit string, for documentation and reports only.
+        Optional unit string; when given it must equal the model variable's unit (crbridge converts
+        no units), else the study is refused.
     """
 
     name: str = Field(min_length=1)

@@ -296,6 +296,36 @@ def test_unknown_variable_suggests_close_matches() -> None:
     assert "T_ot" in str(info.value)
 
 
+@pytest.mark.parametrize(
+    ("where", "entry", "role"),
+    [
+        ("manipulated", {"name": "qw", "unit": "kg/h"}, "input"),
+        ("controlled", {"name": "T_out", "unit": "K"}, "controlled output"),
+    ],
+)
+def test_a_unit_other_than_the_models_is_refused(where: str, entry: dict[str, str], role: str) -> None:
+    """crbridge converts no units: a study unit that differs from the model's is an error."""
+    from crbridge.perturb import run_study
+
+    study: dict[str, Any] = {
+        "model": "pg_cstr",
+        "adapter": "python",
+        "manipulated": ["qw"],
+        "controlled": ["T_out"],
+    }
+    study[where] = [entry]
+    with pytest.raises(
+        ValidationError, match=rf"{role} '{entry['name']}' is given in '{entry['unit']}'"
+    ) as info:
+        run_study(study)
+    assert info.value.key == f"{entry['name']}.unit"
+    assert info.value.value == entry["unit"]
+    # the model's own unit (spaces aside) is accepted
+    study[where] = [{**entry, "unit": {"qw": "m3 / h", "T_out": "degC"}[entry["name"]]}]
+    result = run_study(study)
+    assert result.P.shape == (1, 1)
+
+
 # --- the Flowsheet (Python API) ------------------------------------------------------------------
 def test_flowsheet_refuses_an_unconnected_part_input() -> None:
     from crbridge.flowsheet import Flowsheet
