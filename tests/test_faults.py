@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 from faulty_models import CRASH_AT, HANG_AT, NAN_AT, RAISE_AT
+from processes import wait_until
 
 from crbridge.evaluator import sweep
 from crbridge.perturb import run_study
@@ -416,7 +417,6 @@ def test_sweep_killed_with_sigkill_resumes_without_loss(
     import signal
     import subprocess
     import sys
-    import time
 
     store = tmp_path / "sweep.jsonl"
     script = tmp_path / "runner.py"
@@ -424,11 +424,7 @@ def test_sweep_killed_with_sigkill_resumes_without_loss(
     env = {**os.environ, "TOY_SLEEP": "0.05"}
     proc = subprocess.Popen([sys.executable, str(script), str(store)], env=env)
     try:
-        deadline = time.monotonic() + 60
-        while len(_store_keys(store)) < 3:
-            assert proc.poll() is None, "the sweep finished before it could be killed"
-            assert time.monotonic() < deadline, "the sweep wrote nothing"
-            time.sleep(0.01)
+        wait_until(proc, lambda: len(_store_keys(store)) >= 3, "sweep", "wrote nothing", poll=0.01)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
@@ -516,11 +512,8 @@ def test_sigkill_during_a_hang_leaves_no_orphan_and_resumes(tmp_path: Path) -> N
     proc = subprocess.Popen([sys.executable, str(script), str(directory)])
     workers: list[int] = []
     try:
-        deadline = time.monotonic() + 60
-        while not (directory / "study.json").exists():  # nominal point solved: the + run hangs next
-            assert proc.poll() is None, "the study ended before it could be killed"
-            assert time.monotonic() < deadline, "the study never started"
-            time.sleep(0.05)
+        # nominal point solved: the + run hangs next
+        wait_until(proc, (directory / "study.json").exists, "study", "never started", poll=0.05)
         time.sleep(1.0)
         workers = _children(proc.pid)
         assert workers, "no isolated worker found"

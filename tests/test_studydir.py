@@ -7,13 +7,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import perturb_models as pm
 import pytest
+from processes import wait_until
 
 from crbridge.errors import StudyStateError
 from crbridge.perturb import run_study
@@ -72,11 +72,7 @@ def test_resume_after_sigkill(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -
     env = {**os.environ, "TOY_SLEEP": "0.15", "TOY_COUNT_FILE": str(tmp_path / "count1")}
     proc = subprocess.Popen([sys.executable, str(script), str(d)], env=env)
     try:
-        deadline = time.monotonic() + 60
-        while len(_log_keys(d)) < 5:
-            assert proc.poll() is None, "the study finished before it could be killed"
-            assert time.monotonic() < deadline, "the subprocess wrote no runs"
-            time.sleep(0.02)
+        wait_until(proc, lambda: len(_log_keys(d)) >= 5, "study", "wrote no runs")
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(timeout=30)
