@@ -24,7 +24,6 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import functools
-import hashlib
 import time
 import warnings
 from collections.abc import Generator, Mapping, Sequence
@@ -54,6 +53,7 @@ from crbridge.execution import (
     perform_run,
     spec_key,
 )
+from crbridge.hashing import sha256_file
 from crbridge.results import ColumnDiagnostics, StudyResult
 from crbridge.study import ExecutionOptions, InputSpec, OutputSpec, StepOptions, Study
 
@@ -653,14 +653,11 @@ def _file_hash(ref: Any) -> str | None:
 
 @functools.lru_cache(maxsize=64)
 def _hash_file(path: str, mtime_ns: int, size: int) -> str | None:
-    h = hashlib.sha256()
+    # mtime_ns and size are part of the cache key only: an edited file is hashed again
     try:
-        with open(path, "rb") as fh:
-            for chunk in iter(lambda: fh.read(1 << 20), b""):
-                h.update(chunk)
+        return sha256_file(path)
     except OSError:
         return None
-    return h.hexdigest()
 
 
 def _compute(
